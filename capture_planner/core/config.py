@@ -1,0 +1,318 @@
+"""Scenario configuration: one schema, read from a ROS 2 parameter file or from a node's parameters.
+
+A scenario file is an ordinary ROS 2 parameter file::
+
+    /**:
+      ros__parameters:
+        scenario: {name: ..., urdf: ..., root_joint: planar}
+        base: {...}
+        target: {...}
+        ...
+
+so the same file configures the core (``load_scenario``), the command line tools and every node
+(``--ros-args --params-file FILE``).  Every key is declared once in ``SCHEMA`` with its type, default,
+unit and description; unknown keys, wrong types, wrong lengths and out-of-range values raise
+``ConfigError`` naming the key.  Nested groups are flattened to dotted keys (``target.inertia``),
+exactly as ROS 2 flattens them.
+
+Vectors are flat lists (ROS parameters have no nested arrays): an inertia tensor is
+``[ixx, iyy, izz, ixy, ixz, iyz]`` in kg m^2, quaternions are ``[qx, qy, qz, qw]``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import yaml
+
+
+class ConfigError(ValueError):
+    """A scenario file or parameter set is invalid; the message names the offending key."""
+
+
+@dataclass(frozen=True)
+class Param:
+    """One scenario parameter: dotted key, kind, default, description (with units)."""
+
+    key: str
+    kind: str  # "double" | "int" | "bool" | "string" | "double_array" | "string_array"
+    default: Any
+    description: str
+    length: int | tuple[int, ...] | None = None  # allowed array length(s); None: any
+    check: Callable[[Any], str | None] | None = None  # returns an error text or None
+
+
+def _positive(v: Any) -> str | None:
+    return None if v > 0 else "must be > 0"
+
+
+def _non_negative(v: Any) -> str | None:
+    return None if v >= 0 else "must be >= 0"
+
+
+def _all_non_negative(v: Any) -> str | None:
+    return None if all(x >= 0 for x in v) else "all entries must be >= 0"
+
+
+def _one_of(*options: str) -> Callable[[Any], str | None]:
+    def check(v: Any) -> str | None:
+        return None if v in options else f"must be one of {', '.join(options)}"
+
+    return check
+
+
+SCHEMA: tuple[Param, ...] = (
+    # --- the servicing system -------------------------------------------------------------
+    Param("scenario.name", "string", "scenario", "Scenario name (used in bag file names)."),
+    Param("scenario.urdf", "string", "", "Robot URDF; a relative path is taken from the config "
+          "file's folder, then from the package share folder."),
+    Param("scenario.root_joint", "string", "planar", "Free-floating root joint of the base: "
+          "'planar' (x, y, yaw) or 'free' (6 DOF).", check=_one_of("planar", "free")),
+    Param("scenario.end_effector", "string", "end_effector", "URDF link of the end-effector."),
+    Param("base.mass", "double", 0.0, "Override of the base mass [kg]; 0 keeps the URDF value.",
+          check=_non_negative),
+    Param("base.inertia", "double_array", [], "Override of the base centroidal inertia "
+          "[ixx, iyy, izz, ixy, ixz, iyz] in base_link axes [kg m^2]; empty keeps the URDF value.",
+          length=(0, 6)),
+    Param("initial.joint_positions", "double_array", [], "Joint angles at t0 [rad] (or [m]).",),
+    Param("initial.joint_velocities", "double_array", [], "Joint rates at t0 [rad/s]; empty: zero."),
+    Param("initial.base_pose", "double_array", [], "Base pose at t0 in world: planar [x, y, yaw], "
+          "free [x, y, z, qx, qy, qz, qw]; empty: identity at the origin (the paper's F0)."),
+    # --- the target -------------------------------------------------------------------------
+    Param("target.mass", "double", 225.0, "Target mass [kg].", check=_positive),
+    Param("target.inertia", "double_array", [18.0, 18.0, 18.0, 0.0, 0.0, 0.0], "Target centroidal "
+          "inertia [ixx, iyy, izz, ixy, ixz, iyz] in the target body frame [kg m^2].", length=6),
+    Param("target.half_size", "double", 0.5, "Half side of the (square) target, for display [m].",
+          check=_positive),
+    Param("target.position", "double_array", [0.0, 0.0, 0.0], "Target centre of mass at t0 in "
+          "world [m].", length=3),
+    Param("target.orientation", "double_array", [0.0, 0.0, 0.0, 1.0], "Target attitude at t0, "
+          "quaternion [qx, qy, qz, qw] of the body frame in world.", length=4),
+    Param("target.velocity", "double_array", [0.0, 0.0, 0.0], "Target centre-of-mass velocity in "
+          "world [m/s].", length=3),
+    Param("target.angular_velocity", "double_array", [0.0, 0.0, 0.0], "Target angular velocity at "
+          "t0 in the target body frame [rad/s] (Eq. 7 is written in the body frame).", length=3),
+    Param("target.grasp_point", "double_array", [0.5, 0.0, 0.0], "Grasp point a in the target "
+          "body frame, from its centre of mass [m] (Eq. 9).", length=3),
+    # --- capture-time search (Sec. 3) -------------------------------------------------------
+    Param("capture.lead_time", "double", 1.0, "Earliest capture time after now [s].",
+          check=_non_negative),
+    Param("capture.horizon", "double", 12.0, "Latest capture time after now [s].", check=_positive),
+    Param("capture.direction", "string", "away", "Sign convention of Eq. 8: 'away' (max cos beta, "
+          "the paper's), 'towards' (min cos beta) or 'either' (max |cos beta|).",
+          check=_one_of("away", "towards", "either")),
+    Param("capture.coarse_step", "double", 0.05, "Coarse sampling step of the search [s].",
+          check=_positive),
+    Param("capture.reach_margin", "double", 0.02, "Margin inside the workspace boundary [m].",
+          check=_non_negative),
+    # --- planner (Sec. 4-5) ------------------------------------------------------------------
+    Param("planner.intervals", "int", 40, "Collocation intervals over [t0, t_f].", check=_positive),
+    Param("planner.tolerance", "double", 1e-8, "IPOPT tolerance.", check=_positive),
+    Param("planner.max_iterations", "int", 300, "IPOPT iteration limit.", check=_positive),
+    Param("planner.samples", "int", 0, "Boundary samples for the stochastic plan (0: nominal).",
+          check=_non_negative),
+    Param("planner.sampler", "string", "qmc", "Sampler: 'mh' (Metropolis-Hastings, the paper's), "
+          "'mc', 'qmc' (scrambled Sobol) or 'sigma' (sigma points).",
+          check=_one_of("mh", "mc", "qmc", "sigma")),
+    Param("planner.seed", "int", 0, "Random seed of the sampler."),
+    Param("planner.sigma_initial", "double_array", [0.02, 0.02], "Std. dev. of the initial "
+          "end-effector position per axis [m] (Sec. 5.3: 2 cm).", check=_all_non_negative),
+    Param("planner.sigma_final", "double_array", [0.02, 0.02], "Std. dev. of the final "
+          "end-effector position per axis [m].", check=_all_non_negative),
+    Param("planner.workers", "int", 2, "Worker processes for the sample solves.", check=_positive),
+    Param("planner.replan_tolerance", "double", 0.01, "Replan when the predicted grasp point "
+          "moves more than this [m].", check=_positive),
+    Param("planner.start_delay", "double", 0.5, "Latency allowance: a plan starts this long after "
+          "the request [s] (sim time).", check=_non_negative),
+    # --- simulator ---------------------------------------------------------------------------
+    Param("sim.rate", "double", 200.0, "Simulation/control rate [Hz] (sim time).", check=_positive),
+    Param("sim.real_time_factor", "double", 20.0, "Sim time per wall time.", check=_positive),
+    Param("sim.observation_time", "double", 3.0, "Target observation before t0 [s].",
+          check=_non_negative),
+    Param("sim.sensor_noise", "double", 0.02, "Target position measurement noise std [m].",
+          check=_non_negative),
+    Param("sim.sensor_angle_noise", "double", 0.01, "Target attitude measurement noise std [rad].",
+          check=_non_negative),
+    Param("sim.sensor_rate", "double", 20.0, "Target measurement rate [Hz].", check=_positive),
+    Param("sim.kp", "double_array", [40.0, 40.0], "Joint PD stiffness [N m/rad].",
+          check=_all_non_negative),
+    Param("sim.kd", "double_array", [12.0, 12.0], "Joint PD damping [N m s/rad].",
+          check=_all_non_negative),
+    Param("sim.capture_tolerance", "double", 0.01, "Tip-to-grasp distance counted as capture [m].",
+          check=_positive),
+    Param("sim.timeout", "double", 30.0, "Give up this long after t0 [s].", check=_positive),
+    Param("sim.seed", "int", 1, "Seed of the simulated sensor noise."),
+    # --- estimator -----------------------------------------------------------------------------
+    Param("estimator.position_noise", "double", 0.02, "Measurement position std assumed [m].",
+          check=_positive),
+    Param("estimator.angle_noise", "double", 0.01, "Measurement attitude std assumed [rad].",
+          check=_positive),
+    Param("estimator.process_noise", "double", 1e-4, "Process noise spectral density.",
+          check=_positive),
+    Param("estimator.outlier_sigma", "double", 5.0, "Reject measurements beyond this many std "
+          "(Mahalanobis).", check=_positive),
+    Param("estimator.converged_position_std", "double", 0.01, "Position std counted as converged "
+          "[m].", check=_positive),
+)
+
+SCHEMA_BY_KEY: dict[str, Param] = {p.key: p for p in SCHEMA}
+
+
+def flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Flatten nested dicts to dotted keys, as ROS 2 does for parameter files."""
+    flat: dict[str, Any] = {}
+    for k, v in tree.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            flat.update(flatten(v, key + "."))
+        else:
+            flat[key] = v
+    return flat
+
+
+def _coerce(p: Param, value: Any) -> Any:
+    """Check and convert one value to its declared kind; raise ConfigError naming the key."""
+    def bad(msg: str) -> ConfigError:
+        return ConfigError(f"config key '{p.key}': {msg} (got {value!r})")
+
+    if p.kind == "double":
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise bad("expected a number")
+        value = float(value)
+        if not math.isfinite(value):
+            raise bad("must be finite")
+    elif p.kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise bad("expected an integer")
+    elif p.kind == "bool":
+        if not isinstance(value, bool):
+            raise bad("expected true or false")
+    elif p.kind == "string":
+        if not isinstance(value, str):
+            raise bad("expected a string")
+    elif p.kind == "double_array":
+        if not isinstance(value, (list, tuple)):
+            raise bad("expected a list of numbers")
+        out = []
+        for x in value:
+            if isinstance(x, bool) or not isinstance(x, (int, float)):
+                raise bad("expected a list of numbers")
+            if not math.isfinite(float(x)):
+                raise bad("entries must be finite")
+            out.append(float(x))
+        value = out
+        if p.length is not None:
+            allowed = (p.length,) if isinstance(p.length, int) else p.length
+            if len(value) not in allowed:
+                raise bad(f"expected {' or '.join(map(str, allowed))} entries, got {len(value)}")
+    elif p.kind == "string_array":
+        if not isinstance(value, (list, tuple)) or not all(isinstance(x, str) for x in value):
+            raise bad("expected a list of strings")
+        value = list(value)
+    if p.check is not None:
+        err = p.check(value)
+        if err:
+            raise bad(err)
+    return value
+
+
+def validate(flat: dict[str, Any]) -> dict[str, Any]:
+    """Validate a flat {dotted key: value} dict against SCHEMA and fill in defaults."""
+    for key in flat:
+        if key not in SCHEMA_BY_KEY:
+            raise ConfigError(f"config key '{key}': unknown key (not in the scenario schema)")
+    out: dict[str, Any] = {}
+    for p in SCHEMA:
+        out[p.key] = _coerce(p, flat[p.key]) if p.key in flat else _coerce(p, p.default)
+    return out
+
+
+def read_parameter_file(path: str | Path) -> dict[str, Any]:
+    """Read a ROS 2 parameter file and return its flattened ``ros__parameters`` (all node sections
+    merged in file order, ``/**`` first)."""
+    path = Path(path)
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"config file not found: {path}") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"config file {path}: not valid YAML: {exc}") from None
+    if not isinstance(doc, dict) or not doc:
+        raise ConfigError(f"config file {path}: expected a ROS 2 parameter file "
+                          "('/**: {ros__parameters: {...}}')")
+    flat: dict[str, Any] = {}
+    sections = sorted(doc.items(), key=lambda kv: kv[0] != "/**")
+    for node_name, section in sections:
+        if not isinstance(section, dict) or "ros__parameters" not in section:
+            raise ConfigError(f"config file {path}: section '{node_name}' has no 'ros__parameters'")
+        params = section["ros__parameters"]
+        if not isinstance(params, dict):
+            raise ConfigError(f"config file {path}: '{node_name}.ros__parameters' must be a mapping")
+        flat.update(flatten(params))
+    flat.pop("use_sim_time", None)
+    return flat
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario: ``values`` maps every schema key to its value; ``source`` is the file
+    it came from (relative paths in it are resolved against that file's folder)."""
+
+    values: dict[str, Any]
+    source: Path | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __getitem__(self, key: str) -> Any:
+        return self.values[key]
+
+    @property
+    def name(self) -> str:
+        return str(self.values["scenario.name"])
+
+    def group(self, prefix: str) -> dict[str, Any]:
+        """All values under ``prefix.`` with the prefix stripped."""
+        n = len(prefix) + 1
+        return {k[n:]: v for k, v in self.values.items() if k.startswith(prefix + ".")}
+
+    def resolve_path(self, relative: str) -> Path:
+        """Resolve a path from the config: absolute, next to the config file, or in the package."""
+        p = Path(relative)
+        if p.is_absolute():
+            return p
+        candidates = []
+        if self.source is not None:
+            candidates.append(self.source.parent / p)
+        pkg_root = Path(__file__).resolve().parents[2]
+        candidates += [pkg_root / p, pkg_root / "urdf" / p.name]
+        try:  # installed with colcon: share/capture_planner/urdf
+            from ament_index_python.packages import get_package_share_directory  # type: ignore
+
+            candidates.append(Path(get_package_share_directory("capture_planner")) / "urdf" / p.name)
+        except Exception:  # noqa: BLE001 - optional on machines without ament_index
+            pass
+        for c in candidates:
+            if c.exists():
+                return c.resolve()
+        raise ConfigError(f"config key 'scenario.urdf': file not found: {relative} "
+                          f"(looked in {', '.join(str(c.parent) for c in candidates)})")
+
+    def with_overrides(self, **overrides: Any) -> Scenario:
+        """A copy with some dotted keys replaced (keys use '__' for '.', or pass a dict)."""
+        flat = dict(self.values)
+        for k, v in overrides.items():
+            flat[k.replace("__", ".")] = v
+        return Scenario(validate(flat), self.source)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Load and validate a scenario parameter file."""
+    path = Path(path).resolve()
+    return Scenario(validate(read_parameter_file(path)), path)
+
+
+def scenario_from_dict(flat: dict[str, Any], source: Path | None = None) -> Scenario:
+    """Build a scenario from a flat dict (e.g. a node's parameters)."""
+    return Scenario(validate(flat), source)

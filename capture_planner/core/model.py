@@ -1,0 +1,360 @@
+"""Robot description: a free-floating base carrying an arm, loaded from URDF.
+
+The URDF describes the arm from the spacecraft's ``base_link`` to the end-effector; the free-floating
+root joint (``planar``: x, y, yaw in the world x-y plane; ``free``: 6 DOF) is chosen by the scenario,
+as Pinocchio does with a root joint.  Units: m, kg, kg m^2, rad.  Parsing uses yourdfpy (a maintained
+URDF parser); this module checks what the dynamics needs and names the offending element.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import yourdfpy
+from lxml import etree
+
+
+class URDFError(ValueError):
+    """The robot description is unusable; the message names the element."""
+
+
+MOVABLE = ("revolute", "continuous", "prismatic")
+ROOT_JOINTS = ("planar", "free")
+
+
+@dataclass(frozen=True)
+class Inertial:
+    """Mass [kg], centre of mass in the link frame [m], centroidal inertia in link axes [kg m^2]."""
+
+    mass: float
+    com: np.ndarray
+    inertia: np.ndarray
+
+
+@dataclass(frozen=True)
+class Body:
+    """A rigid body of the system; body 0 is the base.
+
+    ``parent`` is the parent body index (-1 for the base), ``origin`` the 4x4 transform from the
+    parent body frame to this body's joint frame, ``joint_type`` one of fixed / revolute / continuous /
+    prismatic, ``axis`` the joint axis in the joint frame, ``dof`` the index of its coordinate among
+    the joint coordinates (-1 when fixed)."""
+
+    name: str
+    inertial: Inertial | None
+    parent: int
+    joint_name: str
+    joint_type: str
+    origin: np.ndarray
+    axis: np.ndarray
+    dof: int
+    lower: float = -np.inf
+    upper: float = np.inf
+    effort: float = np.inf
+    velocity: float = np.inf
+
+
+@dataclass(frozen=True)
+class RobotModel:
+    """A free-floating multibody system: bodies in topological order, root joint kind, end-effector.
+
+    ``ee_body`` is the body the end-effector frame is rigidly attached to, ``ee_offset`` the 4x4
+    transform from that body's frame to the end-effector frame."""
+
+    name: str
+    bodies: tuple[Body, ...]
+    root_joint: str
+    ee_body: int
+    ee_offset: np.ndarray
+    ee_name: str
+
+    @property
+    def n_joints(self) -> int:
+        """Number of actuated joint coordinates n."""
+        return sum(1 for b in self.bodies if b.dof >= 0)
+
+    @property
+    def joints(self) -> tuple[Body, ...]:
+        """Bodies carried by a movable joint, in coordinate order."""
+        return tuple(sorted((b for b in self.bodies if b.dof >= 0), key=lambda b: b.dof))
+
+    @property
+    def joint_names(self) -> list[str]:
+        return [b.joint_name for b in self.joints]
+
+    @property
+    def planar(self) -> bool:
+        return self.root_joint == "planar"
+
+    @property
+    def base_dofs(self) -> int:
+        """Base velocity coordinates: 3 planar (vx, vy, wz), 6 free (v, w)."""
+        return 3 if self.planar else 6
+
+    @property
+    def base_nq(self) -> int:
+        """Base configuration coordinates: 3 planar (x, y, yaw), 7 free (p, quaternion xyzw)."""
+        return 3 if self.planar else 7
+
+    @property
+    def nq(self) -> int:
+        return self.base_nq + self.n_joints
+
+    @property
+    def nv(self) -> int:
+        return self.base_dofs + self.n_joints
+
+    @property
+    def total_mass(self) -> float:
+        return float(sum(b.inertial.mass for b in self.bodies if b.inertial is not None))
+
+    @property
+    def lower(self) -> np.ndarray:
+        return np.array([b.lower for b in self.joints])
+
+    @property
+    def upper(self) -> np.ndarray:
+        return np.array([b.upper for b in self.joints])
+
+    @property
+    def effort(self) -> np.ndarray:
+        return np.array([b.effort for b in self.joints])
+
+    @property
+    def velocity_limit(self) -> np.ndarray:
+        return np.array([b.velocity for b in self.joints])
+
+    def with_base_inertial(self, mass: float | None = None,
+                           inertia: np.ndarray | None = None) -> RobotModel:
+        """A copy with the base mass and/or centroidal inertia (3x3, base axes) replaced."""
+        base = self.bodies[0]
+        assert base.inertial is not None
+        new_inertial = Inertial(
+            mass=base.inertial.mass if mass is None else float(mass),
+            com=base.inertial.com,
+            inertia=base.inertial.inertia if inertia is None else np.asarray(inertia, float),
+        )
+        _check_inertial(new_inertial, f"base override of link '{base.name}'")
+        bodies = (replace(base, inertial=new_inertial),) + self.bodies[1:]
+        return replace(self, bodies=bodies)
+
+
+def inertia_from_vector(v: list[float] | np.ndarray) -> np.ndarray:
+    """[ixx, iyy, izz, ixy, ixz, iyz] -> symmetric 3x3 tensor."""
+    ixx, iyy, izz, ixy, ixz, iyz = (float(x) for x in v)
+    return np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
+
+
+def _check_inertial(inertial: Inertial, where: str) -> None:
+    if not np.isfinite(inertial.mass) or inertial.mass <= 0:
+        raise URDFError(f"{where}: <mass value> must be positive, got {inertial.mass}")
+    inertia = inertial.inertia
+    if not np.all(np.isfinite(inertia)):
+        raise URDFError(f"{where}: <inertia> has non-finite entries")
+    eig = np.linalg.eigvalsh(0.5 * (inertia + inertia.T))
+    if eig.min() <= 0:
+        raise URDFError(f"{where}: <inertia> is not positive definite (eigenvalues {eig})")
+
+
+_VECTOR_ATTRIBUTES = {"origin": {"xyz": 3, "rpy": 3}, "axis": {"xyz": 3}}
+_SCALAR_ATTRIBUTES = {"mass": ("value",), "inertia": ("ixx", "ixy", "ixz", "iyy", "iyz", "izz"),
+                      "limit": ("lower", "upper", "effort", "velocity")}
+
+
+def _element_path(el: etree._Element) -> str:
+    parts = []
+    while el is not None and el.tag != "robot":
+        name = el.get("name")
+        parts.append(f"<{el.tag} name='{name}'>" if name else f"<{el.tag}>")
+        el = el.getparent()
+    return " in ".join(parts)
+
+
+def _check_attribute_syntax(root: etree._Element) -> None:
+    """Vector lengths and numbers of the attributes the dynamics reads (yourdfpy does not check)."""
+    for tag, attrs in _VECTOR_ATTRIBUTES.items():
+        for el in root.iter(tag):
+            for attr, n in attrs.items():
+                text = el.get(attr)
+                if text is None:
+                    continue
+                try:
+                    values = [float(x) for x in text.split()]
+                except ValueError:
+                    raise URDFError(f"{_element_path(el)}: attribute {attr}='{text}' is not numeric") \
+                        from None
+                if len(values) != n:
+                    raise URDFError(f"{_element_path(el)}: attribute {attr}='{text}' needs {n} "
+                                    f"numbers, got {len(values)}")
+    for tag, attrs in _SCALAR_ATTRIBUTES.items():
+        for el in root.iter(tag):
+            for attr in attrs:
+                text = el.get(attr)
+                if text is None:
+                    continue
+                try:
+                    float(text)
+                except ValueError:
+                    raise URDFError(f"{_element_path(el)}: attribute {attr}='{text}' is not a number") \
+                        from None
+
+
+def load_urdf(path: str | Path, root_joint: str = "planar", end_effector: str | None = None,
+              base_link: str | None = None) -> RobotModel:
+    """Load a URDF into a RobotModel with the given free-floating root joint.
+
+    ``end_effector`` names the end-effector link (default: the last link in the file, which must be
+    attached by a fixed joint).  Links on movable joints and the base need an ``<inertial>``; a link
+    on a fixed joint may omit it (a massless frame).  Raises URDFError naming the element."""
+    path = Path(path)
+    if root_joint not in ROOT_JOINTS:
+        raise URDFError(f"root joint '{root_joint}' unknown: use one of {', '.join(ROOT_JOINTS)}")
+    try:
+        text = path.read_bytes()
+    except FileNotFoundError:
+        raise URDFError(f"URDF file not found: {path}") from None
+    try:
+        xml_root = etree.fromstring(text)
+    except etree.XMLSyntaxError as exc:
+        raise URDFError(f"{path}: not well-formed XML: {exc}") from None
+    if xml_root.tag != "robot":
+        raise URDFError(f"{path}: root element is <{xml_root.tag}>, expected <robot>")
+    _check_attribute_syntax(xml_root)
+    for el in xml_root.iter("joint"):
+        jtype = el.get("type")
+        if jtype not in MOVABLE + ("fixed",):
+            raise URDFError(f"<joint name='{el.get('name')}'>: joint type '{jtype}' is not supported "
+                            f"(use {', '.join(MOVABLE + ('fixed',))}; the free-floating root is set "
+                            "in the scenario)")
+    try:
+        urdf = yourdfpy.URDF.load(str(path), build_scene_graph=False, load_meshes=False,
+                                  build_collision_scene_graph=False, load_collision_meshes=False)
+    except Exception as exc:  # noqa: BLE001 - yourdfpy raises many kinds
+        raise URDFError(f"{path}: URDF parse error: {exc}") from None
+    robot = urdf.robot
+    links = {link.name: link for link in robot.links}
+    link_order = [link.name for link in robot.links]
+    child_joint = {}
+    for j in robot.joints:
+        if j.parent not in links:
+            raise URDFError(f"<joint name='{j.name}'>: parent link '{j.parent}' does not exist")
+        if j.child not in links:
+            raise URDFError(f"<joint name='{j.name}'>: child link '{j.child}' does not exist")
+        if j.child in child_joint:
+            raise URDFError(f"<link name='{j.child}'>: has two parent joints")
+        child_joint[j.child] = j
+    roots = [name for name in link_order if name not in child_joint]
+    if base_link is None:
+        if len(roots) != 1:
+            raise URDFError(f"{path}: expected one root link, found {roots}")
+        base_link = roots[0]
+    elif base_link not in roots:
+        raise URDFError(f"<link name='{base_link}'>: is not the root of the tree")
+    if end_effector is None:
+        end_effector = link_order[-1]
+    if end_effector not in links:
+        raise URDFError(f"end-effector link '{end_effector}' does not exist in {path}")
+
+    def inertial_of(name: str, required: bool) -> Inertial | None:
+        link = links[name]
+        if link.inertial is None:
+            if required:
+                raise URDFError(f"<link name='{name}'>: missing <inertial> (needed by the dynamics)")
+            return None
+        ine = link.inertial
+        if ine.mass is None:
+            raise URDFError(f"<link name='{name}'>: <inertial> has no <mass>")
+        if ine.inertia is None:
+            raise URDFError(f"<link name='{name}'>: <inertial> has no <inertia>")
+        origin = ine.origin if ine.origin is not None else np.eye(4)
+        rot = origin[:3, :3]
+        result = Inertial(mass=float(ine.mass), com=np.array(origin[:3, 3], float),
+                          inertia=rot @ np.asarray(ine.inertia, float) @ rot.T)
+        _check_inertial(result, f"<link name='{name}'>")
+        return result
+
+    # Topological order from the base; the end-effector frame is not a body.
+    bodies: list[Body] = [Body(name=base_link, inertial=inertial_of(base_link, True), parent=-1,
+                               joint_name="root", joint_type=root_joint, origin=np.eye(4),
+                               axis=np.zeros(3), dof=-1)]
+    index = {base_link: 0}
+    ee_body, ee_offset = -1, np.eye(4)
+    dof = 0
+    stack = [base_link]
+    children: dict[str, list] = {}
+    for j in robot.joints:
+        children.setdefault(j.parent, []).append(j)
+    while stack:
+        parent_name = stack.pop(0)
+        for j in children.get(parent_name, []):
+            origin = j.origin if j.origin is not None else np.eye(4)
+            if j.child == end_effector:
+                if j.type != "fixed":
+                    raise URDFError(f"<joint name='{j.name}'>: the end-effector '{end_effector}' "
+                                    "must be attached by a fixed joint")
+                ee_body, ee_offset = index[parent_name], np.array(origin, float)
+                if children.get(j.child):
+                    raise URDFError(f"<link name='{end_effector}'>: the end-effector must be a leaf")
+                continue
+            movable = j.type in MOVABLE
+            axis = np.zeros(3)
+            lower = upper = effort = velocity = np.inf
+            if movable:
+                axis = np.array(j.axis if j.axis is not None else [1.0, 0.0, 0.0], float)
+                norm = np.linalg.norm(axis)
+                if not np.isfinite(norm) or norm < 1e-12:
+                    raise URDFError(f"<joint name='{j.name}'>: <axis> must be a non-zero vector")
+                axis = axis / norm
+                lower, upper = -np.inf, np.inf
+                if j.limit is not None:
+                    effort = np.inf if j.limit.effort is None else float(j.limit.effort)
+                    velocity = np.inf if j.limit.velocity is None else float(j.limit.velocity)
+                    if j.type != "continuous":
+                        lower = -np.inf if j.limit.lower is None else float(j.limit.lower)
+                        upper = np.inf if j.limit.upper is None else float(j.limit.upper)
+                elif j.type in ("revolute", "prismatic"):
+                    raise URDFError(f"<joint name='{j.name}'>: a {j.type} joint needs <limit>")
+                if lower > upper:
+                    raise URDFError(f"<joint name='{j.name}'>: <limit> lower {lower} > upper {upper}")
+                if effort <= 0 or velocity <= 0:
+                    raise URDFError(f"<joint name='{j.name}'>: <limit> effort and velocity must be "
+                                    "positive")
+                lower = float(lower)
+                upper = float(upper)
+            lower_f = -np.inf if not movable else lower
+            upper_f = np.inf if not movable else upper
+            body = Body(name=j.child, inertial=inertial_of(j.child, movable), parent=index[parent_name],
+                        joint_name=j.name, joint_type=j.type, origin=np.array(origin, float),
+                        axis=axis, dof=dof if movable else -1, lower=lower_f, upper=upper_f,
+                        effort=effort, velocity=velocity)
+            if movable:
+                dof += 1
+            index[j.child] = len(bodies)
+            bodies.append(body)
+            stack.append(j.child)
+    if ee_body < 0:
+        raise URDFError(f"end-effector link '{end_effector}' is not attached by a joint")
+    if dof == 0:
+        raise URDFError(f"{path}: the arm has no movable joint")
+    if root_joint == "planar":
+        for b in bodies[1:]:
+            if b.dof >= 0 and b.joint_type != "prismatic" and abs(abs(
+                    (b.origin[:3, :3] @ b.axis)[2]) - 1.0) > 1e-9:
+                raise URDFError(f"<joint name='{b.joint_name}'>: a planar system needs joint axes "
+                                "along z")
+    return RobotModel(name=robot.name, bodies=tuple(bodies), root_joint=root_joint, ee_body=ee_body,
+                      ee_offset=ee_offset, ee_name=end_effector)
+
+
+def model_from_scenario(scenario) -> RobotModel:  # noqa: ANN001 - config.Scenario (avoid cycle)
+    """Build the robot model a scenario describes (URDF, root joint, base overrides)."""
+    urdf_path = scenario.resolve_path(scenario["scenario.urdf"])
+    model = load_urdf(urdf_path, scenario["scenario.root_joint"], scenario["scenario.end_effector"])
+    mass = scenario["base.mass"] or None
+    inertia_v = scenario["base.inertia"]
+    inertia = inertia_from_vector(inertia_v) if len(inertia_v) == 6 else None
+    if mass is not None or inertia is not None:
+        model = model.with_base_inertial(mass, inertia)
+    return model

@@ -1,0 +1,140 @@
+"""Free-floating simulation: integrate base pose, attitude and joints under joint torques.
+
+The integrator is classical RK4 with a fixed internal step, built as a CasADi Function from the
+single symbolic model in ``dynamics`` and unrolled with ``mapaccum`` so a whole rollout is one
+compiled call.  The state is x = [q; v]; an extra state accumulates the work done by the joint
+torques, W = int tau^T dtheta dt, so energy bookkeeping can be checked.  A free base's quaternion is
+renormalised after every step.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from .dynamics import FreeFloatingDynamics
+from .numeric import FastFunction
+
+
+class Simulator:
+    """RK4 integration of the free-floating system with a fixed step ``max_step`` [s]."""
+
+    def __init__(self, dynamics: FreeFloatingDynamics, max_step: float = 1e-3) -> None:
+        if not (max_step > 0 and math.isfinite(max_step)):
+            raise ValueError(f"max_step must be positive and finite, got {max_step}")
+        self.dyn = dynamics
+        self.max_step = max_step
+        self.nx = dynamics.nq + dynamics.nv
+        self._fast_step: dict[int, FastFunction] = {}
+
+    # -- symbolic pieces ------------------------------------------------------------------------
+    def _rhs(self) -> ca.Function:
+        d = self.dyn
+        x = ca.MX.sym("x", self.nx)
+        tau = ca.MX.sym("tau", d.n)
+        q, v = x[:d.nq], x[d.nq:]
+        dv = d.f_forward_dynamics(q, v, tau)
+        qd = ca.Function("qdot", [d.q, d.v], [d.qdot(d.q, d.v)])(q, v)
+        power = ca.dot(tau, v[d.nb:])
+        return ca.Function("rhs", [x, tau], [ca.vertcat(qd, dv), power])
+
+    @cached_property
+    def rhs(self) -> ca.Function:
+        """(x, tau) -> (dx/dt, joint power tau^T dtheta)."""
+        return self._rhs()
+
+    def _normalise(self, x: ca.MX) -> ca.MX:
+        d = self.dyn
+        if d.model.planar:
+            return x
+        quat = x[3:7]
+        return ca.vertcat(x[0:3], quat / ca.norm_2(quat), x[7:])
+
+    def _rk4(self, x: ca.MX, w: ca.MX, tau_of_t: Callable[[ca.MX, ca.MX], ca.MX], t: ca.MX,
+             h: ca.MX) -> tuple[ca.MX, ca.MX]:
+        f = self.rhs
+        k1, p1 = f(x, tau_of_t(t, x))
+        x2 = x + h / 2 * k1
+        k2, p2 = f(x2, tau_of_t(t + h / 2, x2))
+        x3 = x + h / 2 * k2
+        k3, p3 = f(x3, tau_of_t(t + h / 2, x3))
+        x4 = x + h * k3
+        k4, p4 = f(x4, tau_of_t(t + h, x4))
+        x_next = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        w_next = w + h / 6 * (p1 + 2 * p2 + 2 * p3 + p4)
+        return self._normalise(x_next), w_next
+
+    def step_function(self, substeps: int) -> ca.Function:
+        """(x, tau, dt) -> x after dt with tau held constant (zero-order hold), ``substeps`` RK4
+        steps."""
+        x0 = ca.MX.sym("x", self.nx)
+        tau = ca.MX.sym("tau", self.dyn.n)
+        dt = ca.MX.sym("dt")
+        x, w = x0, ca.MX(0)
+        h = dt / substeps
+        for _ in range(substeps):
+            x, w = self._rk4(x, w, lambda _t, _x: tau, ca.MX(0), h)
+        return ca.Function("sim_step", [x0, tau, dt], [x, w], ["x", "tau", "dt"], ["x_next", "work"])
+
+    # -- numeric API -------------------------------------------------------------------------------
+    def step(self, x: np.ndarray, tau: np.ndarray, dt: float) -> tuple[np.ndarray, float]:
+        """Advance the state by ``dt`` [s] under constant joint torques; returns (x, work [J])."""
+        substeps = max(1, math.ceil(dt / self.max_step - 1e-9))
+        fast = self._fast_step.get(substeps)
+        if fast is None:
+            fast = self._fast_step[substeps] = FastFunction(self.step_function(substeps))
+        x_next, work = fast(x, tau, dt)
+        return x_next, float(work[0])
+
+    def rollout(self, x0: np.ndarray, t0: float, duration: float,
+                policy: ca.Function | None = None, tau: np.ndarray | None = None,
+                output_step: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Simulate ``duration`` [s] from ``x0`` at time ``t0``.
+
+        Torques come from ``policy`` (a CasADi Function (t, x) -> tau, evaluated at every RK4 stage:
+        smooth time-varying or feedback torques) or from ``tau`` (constant).  Returns (times,
+        states (k, nx), cumulative joint work (k,)) at every ``output_step`` (default: max_step)."""
+        if policy is None:
+            const = ca.DM(np.zeros(self.dyn.n) if tau is None else np.asarray(tau, float))
+
+            def tau_of_t(_t: ca.MX, _x: ca.MX) -> ca.MX:
+                return const
+        else:
+            def tau_of_t(t: ca.MX, x: ca.MX) -> ca.MX:
+                return policy(t, x)
+        output_step = self.max_step if output_step is None else output_step
+        n_out = max(1, round(duration / output_step))
+        out_dt = duration / n_out
+        substeps = max(1, math.ceil(out_dt / self.max_step - 1e-9))
+        h = out_dt / substeps
+        xa = ca.MX.sym("xa", self.nx + 2)  # [x; work; t]
+        x, w, t = xa[:self.nx], xa[self.nx], xa[self.nx + 1]
+        for k in range(substeps):
+            x, w = self._rk4(x, w, tau_of_t, t + k * h, h)
+        F = ca.Function("interval", [xa], [ca.vertcat(x, w, t + out_dt)])
+        accum = F.mapaccum("rollout", n_out)
+        init = np.concatenate([np.asarray(x0, float), [0.0, t0]])
+        traj = np.asarray(accum(init))
+        traj = np.concatenate([init[:, None], traj], axis=1).T
+        return traj[:, -1], traj[:, :self.nx], traj[:, self.nx]
+
+    def simulate_ivp(self, x0: np.ndarray, t_span: tuple[float, float],
+                     torque: Callable[[float, np.ndarray], np.ndarray], t_eval: np.ndarray | None = None,
+                     rtol: float = 1e-10, atol: float = 1e-12) -> tuple[np.ndarray, np.ndarray]:
+        """Adaptive DOP853 integration for torques given by any Python callable (t, x) -> tau.
+        Slower than ``rollout``; for policies that cannot be written in CasADi."""
+        fast = FastFunction(self.rhs)
+
+        def f(t: float, x: np.ndarray) -> np.ndarray:
+            return fast(x, torque(t, x))[0]
+
+        sol = solve_ivp(f, t_span, np.asarray(x0, float), method="DOP853", t_eval=t_eval, rtol=rtol,
+                        atol=atol)
+        if not sol.success:
+            raise RuntimeError(f"simulation failed: {sol.message}")
+        return sol.t, sol.y.T

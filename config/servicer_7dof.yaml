@@ -1,0 +1,30 @@
+# A spatial servicer: 7-joint arm on a 6-DOF free-floating base (urdf/servicer_7dof_arm.urdf).
+/**:
+  ros__parameters:
+    scenario:
+      name: servicer_7dof
+      urdf: ../urdf/servicer_7dof_arm.urdf
+      root_joint: free
+      end_effector: end_effector
+    initial:
+      joint_positions: [0.0, 0.6, 0.0, 1.2, 0.0, 0.6, 0.0]
+      joint_velocities: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+      base_pose: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]
+    target:
+      mass: 300.0
+      inertia: [40.0, 55.0, 70.0, 0.0, 0.0, 0.0]
+      half_size: 0.5
+      position: [2.6, 0.3, 1.6]
+      orientation: [0.0, 0.0, 0.0, 1.0]
+      velocity: [0.0, 0.0, 0.0]
+      angular_velocity: [0.05, 0.2, 0.3]
+      grasp_point: [0.0, 0.0, 0.6]
+    capture:
+      lead_time: 2.0
+      horizon: 60.0
+    planner:
+      sigma_initial: [0.02, 0.02, 0.02]
+      sigma_final: [0.02, 0.02, 0.02]
+    sim:
+      kp: [60.0, 60.0, 40.0, 40.0, 20.0, 10.0, 5.0]
+      kd: [20.0, 20.0, 12.0, 12.0, 6.0, 3.0, 1.5]
