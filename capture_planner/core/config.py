@@ -22,9 +22,10 @@ Vectors are flat lists (ROS parameters have no nested arrays): an inertia tensor
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import yaml
 
@@ -291,7 +292,7 @@ class Scenario:
             from ament_index_python.packages import get_package_share_directory  # type: ignore
 
             candidates.append(Path(get_package_share_directory("capture_planner")) / "urdf" / p.name)
-        except Exception:  # noqa: BLE001 - optional on machines without ament_index
+        except Exception:
             pass
         for c in candidates:
             if c.exists():

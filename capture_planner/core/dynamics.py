@@ -30,7 +30,8 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 
-from .model import RobotModel
+from .config import Scenario
+from .model import RobotModel, model_from_scenario
 
 Sym = ca.SX
 
@@ -419,3 +420,8 @@ class FreeFloatingDynamics:
     def split(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         x = np.asarray(x, float).ravel()
         return x[:self.nq], x[self.nq:]
+
+
+def dynamics_from_scenario(scenario: Scenario) -> FreeFloatingDynamics:
+    """The symbolic dynamics of the system a scenario describes."""
+    return FreeFloatingDynamics(model_from_scenario(scenario))

@@ -15,6 +15,8 @@ import numpy as np
 import yourdfpy
 from lxml import etree
 
+from .config import Scenario
+
 
 class URDFError(ValueError):
     """The robot description is unusable; the message names the element."""
@@ -231,7 +233,7 @@ def load_urdf(path: str | Path, root_joint: str = "planar", end_effector: str | 
     try:
         urdf = yourdfpy.URDF.load(str(path), build_scene_graph=False, load_meshes=False,
                                   build_collision_scene_graph=False, load_collision_meshes=False)
-    except Exception as exc:  # noqa: BLE001 - yourdfpy raises many kinds
+    except Exception as exc:
         raise URDFError(f"{path}: URDF parse error: {exc}") from None
     robot = urdf.robot
     links = {link.name: link for link in robot.links}
@@ -348,7 +350,7 @@ def load_urdf(path: str | Path, root_joint: str = "planar", end_effector: str | 
                       ee_offset=ee_offset, ee_name=end_effector)
 
 
-def model_from_scenario(scenario) -> RobotModel:  # noqa: ANN001 - config.Scenario (avoid cycle)
+def model_from_scenario(scenario: Scenario) -> RobotModel:  # noqa: F821 - avoids an import cycle
     """Build the robot model a scenario describes (URDF, root joint, base overrides)."""
     urdf_path = scenario.resolve_path(scenario["scenario.urdf"])
     model = load_urdf(urdf_path, scenario["scenario.root_joint"], scenario["scenario.end_effector"])
