@@ -350,7 +350,7 @@ def load_urdf(path: str | Path, root_joint: str = "planar", end_effector: str | 
                       ee_offset=ee_offset, ee_name=end_effector)
 
 
-def model_from_scenario(scenario: Scenario) -> RobotModel:  # noqa: F821 - avoids an import cycle
+def model_from_scenario(scenario: Scenario) -> RobotModel:
     """Build the robot model a scenario describes (URDF, root joint, base overrides)."""
     urdf_path = scenario.resolve_path(scenario["scenario.urdf"])
     model = load_urdf(urdf_path, scenario["scenario.root_joint"], scenario["scenario.end_effector"])
