@@ -1,0 +1,144 @@
+"""diagnostic_msgs helpers: build statuses from dicts and parse them back.
+
+Levels are the integers ``OK=0, WARN=1, ERROR=2, STALE=3`` (the message stores them as one byte).
+Values are formatted as strings: floats with ``float_format`` (default ``.6g``), bools as
+``true``/``false``; :func:`parse_value` turns them back into int/float/bool where possible.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+from capture_msgs_py.convert import StampLike, time_to_seconds, to_time_msg
+
+OK: int = 0
+WARN: int = 1
+ERROR: int = 2
+STALE: int = 3
+LEVEL_NAMES: dict[int, str] = {OK: "OK", WARN: "WARN", ERROR: "ERROR", STALE: "STALE"}
+
+
+def format_value(value: Any, float_format: str = ".6g") -> str:
+    """Format one diagnostic value as a string."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return format(value, float_format)
+    try:  # numpy scalars
+        import numpy as np
+
+        if isinstance(value, np.bool_):
+            return "true" if value else "false"
+        if isinstance(value, np.integer):
+            return str(int(value))
+        if isinstance(value, np.floating):
+            return format(float(value), float_format)
+    except ImportError:  # pragma: no cover
+        pass
+    return str(value)
+
+
+def parse_value(text: str) -> Any:
+    """Inverse of :func:`format_value`: int, float (incl. nan/inf), bool, else the string."""
+    t = text.strip()
+    if t in ("true", "True"):
+        return True
+    if t in ("false", "False"):
+        return False
+    try:
+        return int(t)
+    except ValueError:
+        pass
+    try:
+        return float(t)
+    except ValueError:
+        return text
+
+
+def _level_byte(level: int) -> bytes:
+    level = int(level)
+    if level not in LEVEL_NAMES:
+        raise ValueError(f"diagnostic level must be one of {sorted(LEVEL_NAMES)}, got {level}")
+    return bytes([level])
+
+
+def level_of(status: DiagnosticStatus) -> int:
+    """Integer level of a DiagnosticStatus (the field is a one-byte ``bytes``)."""
+    lv = status.level
+    return lv[0] if isinstance(lv, (bytes, bytearray)) else int(lv)
+
+
+def make_status(name: str, level: int = OK, message: str = "",
+                values: Mapping[str, Any] | None = None, hardware_id: str = "",
+                float_format: str = ".6g") -> DiagnosticStatus:
+    """Build a DiagnosticStatus; ``values`` is a dict of key -> value (formatted to strings)."""
+    st = DiagnosticStatus()
+    st.level = _level_byte(level)
+    st.name = name
+    st.message = message
+    st.hardware_id = hardware_id
+    st.values = [KeyValue(key=str(k), value=format_value(v, float_format))
+                 for k, v in (values or {}).items()]
+    return st
+
+
+def make_array(stamp: StampLike, statuses: Iterable[DiagnosticStatus]) -> DiagnosticArray:
+    """DiagnosticArray with ``header.stamp = stamp`` holding ``statuses``."""
+    arr = DiagnosticArray()
+    arr.header.stamp = to_time_msg(stamp)
+    arr.status = list(statuses)
+    return arr
+
+
+def status_to_dict(status: DiagnosticStatus, parse: bool = True) -> dict[str, Any]:
+    """DiagnosticStatus -> ``{name, level, level_name, message, hardware_id, values}``."""
+    lv = level_of(status)
+    return {
+        "name": status.name,
+        "level": lv,
+        "level_name": LEVEL_NAMES.get(lv, str(lv)),
+        "message": status.message,
+        "hardware_id": status.hardware_id,
+        "values": {kv.key: (parse_value(kv.value) if parse else kv.value)
+                   for kv in status.values},
+    }
+
+
+def parse_array(msg: DiagnosticArray, parse: bool = True) -> dict[str, dict[str, Any]]:
+    """DiagnosticArray -> ``{status name: status dict}`` (see :func:`status_to_dict`), plus the
+    array stamp (s) in each dict under ``stamp``."""
+    stamp = time_to_seconds(msg.header.stamp)
+    out: dict[str, dict[str, Any]] = {}
+    for st in msg.status:
+        d = status_to_dict(st, parse)
+        d["stamp"] = stamp
+        out[st.name] = d
+    return out
+
+
+def worst_level(levels: Iterable[int]) -> int:
+    """Most severe of some levels (STALE counts as worse than ERROR); OK for none."""
+    order = {OK: 0, WARN: 1, ERROR: 2, STALE: 3}
+    best = OK
+    for lv in levels:
+        if order.get(int(lv), 3) > order[best]:
+            best = int(lv)
+    return best
+
+
+def is_finite_number(value: Any) -> bool:
+    """True for a finite int/float (helper for diagnostics thresholds)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+__all__ = [
+    "OK", "WARN", "ERROR", "STALE", "LEVEL_NAMES", "format_value", "parse_value", "level_of",
+    "make_status", "make_array", "status_to_dict", "parse_array", "worst_level",
+    "is_finite_number",
+]
