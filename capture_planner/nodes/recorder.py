@@ -1,0 +1,313 @@
+"""Recorder node: record topics of the capture suite into one rosbag2-layout MCAP file.
+
+Like ``ros2 bag record -s mcap``: raw subscriptions deliver the exact wire (CDR) bytes; each
+message is stored with ``log_time`` = received timestamp and ``publish_time`` = source timestamp
+(ns, system clock, as given by the RMW).  Callbacks only enqueue; a writer thread drains the
+queue into a :class:`~capture_planner.bag.BagWriter`, so the executor never blocks on I/O.
+
+Publishes its status on /diagnostics once per second (messages received/written per topic,
+queue depth).  Command line (console script ``recorder``)::
+
+    recorder --bag bags/run.mcap [--topics /joint_states /target/state ...]
+             [--chunk-size BYTES] [--compression zstd|lz4|none] [--flush-interval S]
+
+``--topics`` entries are registry topics, or ``/name:pkg/msg/Type`` for any other topic.
+Ctrl-C (SIGINT) or SIGTERM close the bag cleanly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import queue
+import sys
+import threading
+import time
+from collections.abc import Iterable, Mapping
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+
+from capture_msgs_py import diagnostics as diag
+from capture_msgs_py.qos import DIAGNOSTICS_QOS, STATE_QOS, qos_to_dict, recorder_qos
+from capture_msgs_py.topics import DIAGNOSTICS, TOPICS, message_class
+from capture_planner.bag import DEFAULT_CHUNK_SIZE, BagWriter
+
+_STOP = object()
+
+
+def parse_topic_args(entries: Iterable[str]) -> dict[str, str]:
+    """``['/joint_states', '/foo:std_msgs/msg/String']`` -> topic -> type name.
+
+    Registry topics may omit the type; other topics must give it (``ValueError`` otherwise).
+    """
+    out: dict[str, str] = {}
+    for e in entries:
+        name, sep, typ = e.partition(":")
+        if not name.startswith("/"):
+            name = "/" + name
+        if sep:
+            message_class(typ)  # validates
+            out[name] = typ
+        elif name in TOPICS:
+            out[name] = TOPICS[name].type_name
+        else:
+            raise ValueError(f"topic {name} is not in the registry; give its type as "
+                             f"{name}:pkg/msg/Type")
+    return out
+
+
+class Recorder(Node):
+    """Record ``topics`` (default: every topic of the registry) into ``bag_path``.
+
+    Parameters
+    ----------
+    bag_path:
+        Output .mcap file.
+    topics:
+        Topic names (registry topics) or a mapping topic -> ``pkg/msg/Type``.
+    chunk_size, compression:
+        Passed to :class:`~capture_planner.bag.BagWriter` (bytes; zstd/lz4/none).
+    flush_interval_s:
+        Close the current chunk when it is older than this (s); bounds what a SIGKILL loses.
+        ``None``/0: only when full.
+    diagnostics_period_s:
+        Period of the /diagnostics status (s, node clock); 0 disables it.
+    node_kwargs:
+        Passed to ``rclpy.node.Node`` (e.g. ``context=``).
+
+    Call :meth:`close` after the executor stops spinning the node (it is idempotent and
+    also called by ``destroy_node``).
+    """
+
+    def __init__(self, bag_path: str | Path, topics: Iterable[str] | Mapping[str, str] | None = None,
+                 *, chunk_size: int = DEFAULT_CHUNK_SIZE, compression: str = "zstd",
+                 flush_interval_s: float | None = 2.0, diagnostics_period_s: float = 1.0,
+                 node_name: str = "recorder", **node_kwargs: Any) -> None:
+        super().__init__(node_name, **node_kwargs)
+        if topics is None:
+            topic_types = {name: spec.type_name for name, spec in TOPICS.items()}
+        elif isinstance(topics, Mapping):
+            topic_types = dict(topics)
+        else:
+            topic_types = parse_topic_args(topics)
+        self.bag_path = Path(bag_path)
+        self.topic_types: dict[str, str] = topic_types
+        self._bag = BagWriter(self.bag_path, chunk_size=chunk_size, compression=compression)
+        self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._received: dict[str, int] = dict.fromkeys(topic_types, 0)
+        self._written: dict[str, int] = dict.fromkeys(topic_types, 0)
+        self._flush_interval = float(flush_interval_s or 0.0)
+        self._stopping = False
+        self._closed = False
+        self._close_lock = threading.Lock()
+        self.error: str | None = None
+        self._subs = []
+        for topic, typ in topic_types.items():
+            spec = TOPICS.get(topic)
+            profile = spec.qos if spec is not None else STATE_QOS
+            self._subs.append(self.create_subscription(
+                message_class(typ), topic, self._make_callback(topic), recorder_qos(profile),
+                raw=True))
+        self._diag_pub = None
+        if diagnostics_period_s and diagnostics_period_s > 0:
+            self._diag_pub = self.create_publisher(
+                message_class("diagnostic_msgs/msg/DiagnosticArray"), DIAGNOSTICS, DIAGNOSTICS_QOS)
+            self._diag_timer = self.create_timer(diagnostics_period_s, self.publish_status)
+        self._thread = threading.Thread(target=self._writer_loop, name="recorder-writer",
+                                        daemon=True)
+        self._thread.start()
+        self.get_logger().info(f"recording {len(topic_types)} topics to {self.bag_path}")
+
+    # ------------------------------------------------------------------ callbacks
+    def _make_callback(self, topic: str) -> Any:
+        put = self._queue.put
+        received = self._received
+
+        def callback(data: bytes, info: Any) -> None:
+            if self._stopping:
+                return
+            received[topic] += 1
+            log = info["received_timestamp"] or time.time_ns()
+            put((topic, data, log, info["source_timestamp"] or log))
+
+        return callback
+
+    # ------------------------------------------------------------------ writer thread
+    def _offered_qos(self, topic: str) -> list[dict[str, Any]]:
+        try:
+            infos = self.get_publishers_info_by_topic(topic)
+            profiles = [qos_to_dict(i.qos_profile) for i in infos]
+        except Exception:  # graph query failures must not stop recording
+            profiles = []
+        if not profiles:
+            spec = TOPICS.get(topic)
+            profiles = [qos_to_dict(spec.qos if spec is not None else QoSProfile(depth=10))]
+        return profiles
+
+    def _write(self, topic: str, data: bytes, log: int, pub: int) -> None:
+        if not self._bag.has_topic(topic):
+            self._bag.add_topic(topic, self.topic_types[topic], self._offered_qos(topic))
+        self._bag.write(topic, data, log, pub)
+        self._written[topic] += 1
+
+    def _writer_loop(self) -> None:
+        last_flush = time.monotonic()
+        dirty = False
+        while True:
+            try:
+                item = self._queue.get(timeout=0.2)
+            except queue.Empty:
+                item = None
+            if item is _STOP:
+                break
+            if item is not None and self.error is None:
+                try:
+                    self._write(*item)
+                    dirty = True
+                except Exception as exc:  # keep draining; report on /diagnostics
+                    self.error = f"{type(exc).__name__}: {exc}"
+            now = time.monotonic()
+            if dirty and self._flush_interval > 0 and now - last_flush >= self._flush_interval:
+                try:
+                    self._bag.flush()
+                except Exception as exc:
+                    self.error = f"{type(exc).__name__}: {exc}"
+                dirty = False
+                last_flush = now
+
+    # ------------------------------------------------------------------ status
+    @property
+    def received_counts(self) -> dict[str, int]:
+        """Messages received per topic (callback count)."""
+        return dict(self._received)
+
+    @property
+    def written_counts(self) -> dict[str, int]:
+        """Messages written to the bag per topic."""
+        return dict(self._written)
+
+    @property
+    def queue_depth(self) -> int:
+        """Messages received but not yet written."""
+        return self._queue.qsize()
+
+    def status(self) -> Any:
+        """This recorder's DiagnosticStatus."""
+        received = sum(self._received.values())
+        written = sum(self._written.values())
+        depth = self.queue_depth
+        if self.error:
+            level, message = diag.ERROR, f"writing failed: {self.error}"
+        elif depth > 10000:
+            level, message = diag.WARN, f"writer is behind by {depth} messages"
+        else:
+            level, message = diag.OK, "recording"
+        values: dict[str, Any] = {"bag": str(self.bag_path), "messages_received": received,
+                                  "messages_written": written, "queue_depth": depth}
+        for topic in self.topic_types:
+            values[f"received{topic}"] = self._received[topic]
+            values[f"written{topic}"] = self._written[topic]
+        return diag.make_status(f"{self.get_name()}: recorder", level, message, values,
+                                hardware_id=self.get_fully_qualified_name())
+
+    def publish_status(self) -> None:
+        """Publish :meth:`status` on /diagnostics (stamped with the node clock)."""
+        if self._diag_pub is None or self._stopping:
+            return
+        arr = diag.make_array(0.0, [self.status()])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        self._diag_pub.publish(arr)
+
+    # ------------------------------------------------------------------ shutdown
+    def close(self, timeout_s: float = 30.0) -> dict[str, int]:
+        """Stop recording, write what is queued, close the bag; returns per-topic counts.
+
+        Topics that got no message are added with count 0 (as rosbag2 lists them).
+        """
+        with self._close_lock:
+            if self._closed:
+                return self._bag.message_counts
+            self._closed = True
+            self._stopping = True
+            self._queue.put(_STOP)
+            self._thread.join(timeout_s)
+            while True:  # anything enqueued after the sentinel (a callback racing close)
+                try:
+                    item = self._queue.get_nowait()
+                except queue.Empty:
+                    break
+                if item is not _STOP and self.error is None:
+                    try:
+                        self._write(*item)
+                    except Exception as exc:
+                        self.error = f"{type(exc).__name__}: {exc}"
+            for topic, typ in self.topic_types.items():
+                if not self._bag.has_topic(topic):
+                    try:
+                        self._bag.add_topic(topic, typ, self._offered_qos(topic))
+                    except Exception as exc:
+                        self.error = f"{type(exc).__name__}: {exc}"
+            return self._bag.close()
+
+    def destroy_node(self) -> None:
+        """Close the bag, then destroy the node."""
+        self.close()
+        super().destroy_node()
+
+
+def _default_bag() -> Path:
+    return Path("bags") / f"capture_{datetime.now():%Y%m%d_%H%M%S}.mcap"
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console script ``recorder``."""
+    argv = list(sys.argv if argv is None else argv)
+    rclpy.init(args=argv)
+    args_wo_ros = rclpy.utilities.remove_ros_args(argv)[1:]
+    p = argparse.ArgumentParser(prog="recorder", description=__doc__.split("\n\n")[0])
+    p.add_argument("--bag", type=Path, default=None, help="output .mcap (default bags/capture_<time>.mcap)")
+    p.add_argument("--topics", nargs="+", default=None,
+                   help="topics to record (default: all registry topics); /name:pkg/msg/Type for others")
+    p.add_argument("--chunk-size", type=int, default=DEFAULT_CHUNK_SIZE, help="chunk size, bytes")
+    p.add_argument("--compression", default="zstd", choices=["zstd", "lz4", "none"])
+    p.add_argument("--flush-interval", type=float, default=2.0,
+                   help="close a chunk at least every S seconds (0: only when full)")
+    args = p.parse_args(args_wo_ros)
+    bag = args.bag or _default_bag()
+    try:
+        node = Recorder(bag, args.topics, chunk_size=args.chunk_size,
+                        compression=args.compression, flush_interval_s=args.flush_interval)
+    except Exception as exc:
+        print(f"recorder: {exc}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        counts = node.close()
+        total = sum(counts.values())
+        print(f"recorder: wrote {total} messages on {len(counts)} topics to {bag}", file=sys.stderr)
+        for topic, n in counts.items():
+            print(f"  {topic}: {n}", file=sys.stderr)
+        try:
+            executor.shutdown(timeout_sec=2)
+            node.destroy_node()
+        except Exception:
+            pass
+        rclpy.try_shutdown()
+    return 1 if node.error else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+
+__all__ = ["Recorder", "main", "parse_topic_args"]
