@@ -1,0 +1,1 @@
+"""The capture suite: entry script, replay, report."""
