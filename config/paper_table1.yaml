@@ -15,14 +15,23 @@
       joint_positions: [0.5235987755982988, 0.7853981633974483]   # pi/6, pi/4 (Sec. 5.1)
       joint_velocities: [0.0, 0.0]
       base_pose: [0.0, 0.0, 0.0]
-    # TARGET: filled in by the capture-time work (issue 3) with a state consistent with
-    # t_f = 4 s and r(t_f) = [2.22, 1.0] m under Eq. 8.
+    # TARGET (issue 3): the paper's printed R(t0), R(t_f), r(t0), v(t0) are mutually inconsistent
+    # with w t_f: R(t0) -> R(t_f) turns -165 deg but w t_f = +124 deg; w z x R(t0) a = [-0.27, 0]
+    # m/s, not the printed v(t0) = [0, 0.2705]; |r(t_f) - r(t0)| = 0.76 m matches neither chord
+    # (0.88 m for 124 deg, 0.99 m for 165 deg on |a| = 0.5 m).
+    # This state is derived instead by capture.paper_target_initial_state():
+    # COM fixed (v_t = 0), spin +0.541 rad/s about z (counter-clockwise), a = [0.5, 0, 0] in Ft,
+    # and at t_f = 4 s the grasp point is at r(t_f) = [2.22, 1.0] m with its velocity exactly
+    # along +(r - r_c) (cos beta = 1, Eq. 8), r_c = [0.052792, 0.026804] m from the Table 1
+    # masses (the paper's 0.268 is a typo for 0.0268).  Then r(t0) = [1.522, 1.541] m, 0.13 m from
+    # the arm tip [1.625, 1.466] m as in Fig. 4 (clockwise spin would put it 1.45 m away).
+    # Yaw at t0 = 170.195 deg.
     target:
       mass: 225.0
       inertia: [18.0, 18.0, 18.0, 0.0, 0.0, 0.0]
       half_size: 0.5
-      position: [2.0, 1.45, 0.0]
-      orientation: [0.0, 0.0, 0.0, 1.0]
+      position: [2.015175994883, 1.456121833426, 0.0]
+      orientation: [0.0, 0.0, 0.996341313468, 0.085463366867]
       velocity: [0.0, 0.0, 0.0]
       angular_velocity: [0.0, 0.0, 0.541]
       grasp_point: [0.5, 0.0, 0.0]
