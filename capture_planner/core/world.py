@@ -1,0 +1,312 @@
+"""The simulated world of the closed loop: free-floating servicer + arm + tumbling target, a joint
+trajectory tracking controller, a noisy target pose sensor and capture detection.
+
+Pure: the ``dynamics_sim`` node only moves messages in and out.  Time ``t`` is sim time [s]; the
+run starts at t = 0 with the observation phase, the paper's t0 is ``t0 = sim.observation_time``
+(the target is started early enough that its state at t0 is the scenario's).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .config import Scenario
+from .dynamics import FreeFloatingDynamics, dynamics_from_scenario
+from .numeric import FastFunction
+from .simulate import Simulator
+from .target import (
+    TargetProperties,
+    TargetState,
+    grasp_kinematics,
+    predict,
+    propagate,
+    quat_multiply,
+    quat_normalize,
+    quat_to_rot,
+)
+
+
+class TrajectoryError(ValueError):
+    """A commanded joint trajectory is unusable; the message says why."""
+
+
+@dataclass(frozen=True)
+class JointTrajectoryCommand:
+    """A joint trajectory to track: absolute start time [s], times from start (k,) [s], and
+    positions, velocities, accelerations, efforts (k, n) [rad, rad/s, rad/s^2, N m]."""
+
+    start: float
+    times: np.ndarray
+    positions: np.ndarray
+    velocities: np.ndarray
+    efforts: np.ndarray
+    accelerations: np.ndarray | None = None
+
+    @property
+    def end(self) -> float:
+        return self.start + float(self.times[-1])
+
+    def validate(self, n: int, lower: np.ndarray, upper: np.ndarray, effort: np.ndarray) -> None:
+        """Raise TrajectoryError unless the trajectory is finite, increasing and within limits."""
+        k = len(self.times)
+        if k < 2:
+            raise TrajectoryError("trajectory needs at least 2 points")
+        for name in ("positions", "velocities", "efforts"):
+            a = getattr(self, name)
+            if a.shape != (k, n):
+                raise TrajectoryError(f"trajectory {name} has shape {a.shape}, expected {(k, n)}")
+            if not np.all(np.isfinite(a)):
+                raise TrajectoryError(f"trajectory {name} contain NaN or inf")
+        if not math.isfinite(self.start) or not np.all(np.isfinite(self.times)):
+            raise TrajectoryError("trajectory times contain NaN or inf")
+        if self.times[0] < 0 or np.any(np.diff(self.times) <= 0):
+            raise TrajectoryError("trajectory times_from_start must start >= 0 and increase")
+        tol = 1e-6
+        if np.any(self.positions < lower - tol) or np.any(self.positions > upper + tol):
+            raise TrajectoryError("trajectory positions outside the joint limits")
+        if np.any(np.abs(self.efforts) > effort + 1e-6):
+            raise TrajectoryError("trajectory efforts beyond the torque limits")
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(position, velocity, feed-forward effort) at absolute time t: cubic Hermite positions,
+        linear velocities and efforts between points; held at the ends."""
+        s = t - self.start
+        T = self.times
+        if s <= T[0]:
+            return self.positions[0].copy(), np.zeros_like(self.positions[0]), self.efforts[0].copy()
+        if s >= T[-1]:
+            return self.positions[-1].copy(), np.zeros_like(self.positions[-1]), np.zeros_like(
+                self.efforts[-1])
+        i = int(np.searchsorted(T, s, side="right") - 1)
+        h = T[i + 1] - T[i]
+        u = (s - T[i]) / h
+        p0, p1 = self.positions[i], self.positions[i + 1]
+        v0, v1 = self.velocities[i], self.velocities[i + 1]
+        h00, h10, h01, h11 = 2 * u**3 - 3 * u**2 + 1, u**3 - 2 * u**2 + u, -2 * u**3 + 3 * u**2, \
+            u**3 - u**2
+        pos = h00 * p0 + h10 * h * v0 + h01 * p1 + h11 * h * v1
+        vel = (1 - u) * v0 + u * v1
+        eff = (1 - u) * self.efforts[i] + u * self.efforts[i + 1]
+        return pos, vel, eff
+
+
+@dataclass
+class CaptureOutcome:
+    """What happened at the planned capture time."""
+
+    time: float
+    miss_distance: float
+    relative_speed: float
+    cos_beta: float
+    captured: bool
+    tip_position: np.ndarray
+    grasp_position: np.ndarray
+
+
+@dataclass
+class WorldLog:
+    """Running metrics of the run (for the summary)."""
+
+    max_base_attitude_change: float = 0.0
+    peak_torque: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    max_reaction_torque: float = 0.0
+
+
+class CaptureWorld:
+    """Servicer + arm + target, stepped at a fixed control period ``dt`` [s]."""
+
+    def __init__(self, scenario: Scenario, dynamics: FreeFloatingDynamics | None = None,
+                 rng_seed: int | None = None) -> None:
+        self.scenario = scenario
+        self.dyn = dynamics or dynamics_from_scenario(scenario)
+        d = self.dyn
+        self.model = d.model
+        self.dt = 1.0 / scenario["sim.rate"]
+        self.sim = Simulator(d, max_step=min(self.dt, 2e-3))
+        self.t0 = float(scenario["sim.observation_time"])
+        self.t = 0.0
+        n = d.n
+        theta0 = np.asarray(scenario["initial.joint_positions"], float)
+        if theta0.shape != (n,):
+            raise ValueError(f"config key 'initial.joint_positions': expected {n} values, got "
+                             f"{theta0.size}")
+        dtheta0 = np.asarray(scenario["initial.joint_velocities"] or np.zeros(n), float)
+        self.x = d.state(theta0, dtheta0, scenario["initial.base_pose"])
+        self.base_yaw0 = self._base_attitude_vector(self.x)
+        kp = np.asarray(scenario["sim.kp"], float)
+        kd = np.asarray(scenario["sim.kd"], float)
+        if kp.size != n or kd.size != n:
+            raise ValueError(f"config keys 'sim.kp'/'sim.kd': expected {n} values each")
+        self.kp, self.kd = kp, kd
+        self.effort_limit = self.model.effort
+        self.hold_position = theta0.copy()
+        self.trajectory: JointTrajectoryCommand | None = None
+        self.tau = np.zeros(n)
+        self.target_props = TargetProperties.from_scenario(scenario)
+        target_t0 = TargetState.from_scenario(scenario)
+        self.target = predict(target_t0, self.target_props, -self.t0) if self.t0 > 0 else target_t0
+        # The truth is torque-free until contact: propagate the whole run once (Eq. 7).
+        self._step_index = 0
+        n_steps = int(math.ceil((self.t0 + scenario["sim.timeout"] + 2.0) / self.dt))
+        self._target_truth = propagate(self.target, self.target_props,
+                                       np.arange(n_steps + 1) * self.dt)
+        self.rng = np.random.default_rng(scenario["sim.seed"] if rng_seed is None else rng_seed)
+        self.outcome: CaptureOutcome | None = None
+        self.log = WorldLog(peak_torque=np.zeros(n))
+        self._fd = FastFunction(d.f_forward_dynamics)
+        self._wrench = FastFunction(d.f_reaction_wrench)
+        self._ee = FastFunction(d.f_end_effector)
+        self._com = FastFunction(d.f_com)
+        self.system_com = self._com(self.x[:d.nq])[0]
+
+    # -- commands -----------------------------------------------------------------------------
+    def command(self, trajectory: JointTrajectoryCommand) -> None:
+        """Accept a trajectory to track (TrajectoryError if unusable or already ended)."""
+        m = self.model
+        trajectory.validate(self.dyn.n, m.lower, m.upper, m.effort)
+        if trajectory.end <= self.t:
+            raise TrajectoryError(f"trajectory ends at {trajectory.end:.3f} s, before now "
+                                  f"({self.t:.3f} s)")
+        if self.outcome is not None:
+            raise TrajectoryError("capture already happened; trajectory ignored")
+        if self.trajectory is not None and self.t >= self.trajectory.start:
+            # Switching mid-course: keep continuity by holding the new plan's start if in future.
+            pass
+        self.trajectory = trajectory
+
+    # -- state accessors ------------------------------------------------------------------------
+    @property
+    def q(self) -> np.ndarray:
+        return self.x[:self.dyn.nq]
+
+    @property
+    def v(self) -> np.ndarray:
+        return self.x[self.dyn.nq:]
+
+    @property
+    def theta(self) -> np.ndarray:
+        return self.q[self.model.base_nq:]
+
+    @property
+    def dtheta(self) -> np.ndarray:
+        return self.v[self.dyn.nb:]
+
+    def _base_attitude_vector(self, x: np.ndarray) -> np.ndarray:
+        if self.model.planar:
+            return np.array([x[2]])
+        return quat_normalize(x[3:7])
+
+    def base_attitude_change(self) -> float:
+        """Angle [rad] between the base attitude now and at the start."""
+        if self.model.planar:
+            return float(abs(self.x[2] - self.base_yaw0[0]))
+        q0 = self.base_yaw0
+        q = quat_normalize(self.x[3:7])
+        dot = abs(float(np.dot(q0, q)))
+        return float(2 * math.acos(min(1.0, dot)))
+
+    def end_effector(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(R_e, r_e, v_e, w_e) now, world axes."""
+        return self._ee(self.q, self.v)
+
+    def reaction_wrench(self) -> np.ndarray:
+        """Wrench the arm exerts on the base about its COM (Eq. 13), world axes, planar [fx, fy,
+        tz] or [f; tau], for the current state and applied torque."""
+        dv = self._fd(self.q, self.v, self.tau)[0]
+        return self._wrench(self.q, self.v, dv)[0]
+
+    def grasp_point(self) -> tuple[np.ndarray, np.ndarray]:
+        """True grasp point position and velocity in world (Eq. 9)."""
+        s = self.target
+        r, v = grasp_kinematics(s.position[None], s.orientation[None], s.velocity[None],
+                                s.angular_velocity[None], self.target_props.grasp_point)
+        return r[0], v[0]
+
+    def measure_target(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A noisy target pose measurement: (position, quaternion, 6x6 covariance)."""
+        sp = self.scenario["sim.sensor_noise"]
+        sa = self.scenario["sim.sensor_angle_noise"]
+        pos = self.target.position + self.rng.normal(0.0, sp, 3) * (
+            np.array([1, 1, 0.0]) if self.model.planar else 1.0)
+        dtheta = self.rng.normal(0.0, sa, 3) * (np.array([0, 0, 1.0]) if self.model.planar else 1.0)
+        angle = float(np.linalg.norm(dtheta))
+        if angle > 0:
+            dq = np.r_[np.sin(angle / 2) * dtheta / angle, np.cos(angle / 2)]
+        else:
+            dq = np.array([0, 0, 0, 1.0])
+        quat = quat_normalize(quat_multiply(dq, self.target.orientation))
+        cov = np.diag([sp**2] * 3 + [sa**2] * 3)
+        return pos, quat, cov
+
+    # -- stepping ---------------------------------------------------------------------------------
+    def control(self, t: float) -> np.ndarray:
+        """Joint torques: feed-forward tau* + PD on the planned joint state, saturated at the
+        limits; PD hold of the current hold position before the plan starts and after it ends."""
+        traj = self.trajectory
+        if traj is None or t < traj.start:
+            ref_p, ref_v, ff = self.hold_position, np.zeros(self.dyn.n), np.zeros(self.dyn.n)
+        else:
+            ref_p, ref_v, ff = traj.sample(t)
+        tau = ff + self.kp * (ref_p - self.theta) + self.kd * (ref_v - self.dtheta)
+        return np.clip(tau, -self.effort_limit, self.effort_limit)
+
+    def step(self) -> None:
+        """Advance one control period: torques, free-floating dynamics, target, capture check."""
+        self.tau = self.control(self.t)
+        x_next, _ = self.sim.step(self.x, self.tau, self.dt)
+        if not np.all(np.isfinite(x_next)):
+            raise FloatingPointError(f"simulation diverged at t = {self.t:.3f} s")
+        t_next = self.t + self.dt
+        traj = self.trajectory
+        # Capture check at the planned capture time (end of the trajectory), exactly on time:
+        # integrate to it if it falls inside this period.
+        if traj is not None and self.outcome is None and self.t < traj.end <= t_next + 1e-12:
+            partial = traj.end - self.t
+            if partial > 1e-9:
+                x_part, _ = self.sim.step(self.x, self.tau, partial)
+            else:
+                x_part = self.x
+            target_part = predict(self.target, self.target_props, partial)
+            self._record_capture(traj.end, x_part, target_part)
+        self.x = x_next
+        self._step_index += 1
+        if self._step_index < len(self._target_truth):
+            self.target = self._target_truth.state(self._step_index)
+        else:
+            self.target = predict(self.target, self.target_props, self.dt)
+        self.t = self._step_index * self.dt
+        self._update_log()
+        if traj is not None and self.t >= traj.end:
+            self.hold_position = traj.positions[-1].copy()
+
+    def _record_capture(self, t: float, x: np.ndarray, target: TargetState) -> None:
+        d = self.dyn
+        _, r_e, v_e, _ = self._ee(x[:d.nq], x[d.nq:])
+        r, v = grasp_kinematics(target.position[None], target.orientation[None],
+                                target.velocity[None], target.angular_velocity[None],
+                                self.target_props.grasp_point)
+        r, v = r[0], v[0]
+        miss = float(np.linalg.norm(r - r_e))
+        v_rel = v - v_e
+        rel = r - self.system_com
+        denom = float(np.linalg.norm(v_rel) * np.linalg.norm(rel))
+        cos_beta = float(np.dot(v_rel, rel) / denom) if denom > 1e-12 else 1.0
+        self.outcome = CaptureOutcome(time=t, miss_distance=miss,
+                                      relative_speed=float(np.linalg.norm(v_rel)),
+                                      cos_beta=cos_beta,
+                                      captured=miss <= self.scenario["sim.capture_tolerance"],
+                                      tip_position=r_e, grasp_position=r)
+
+    def _update_log(self) -> None:
+        self.log.max_base_attitude_change = max(self.log.max_base_attitude_change,
+                                                self.base_attitude_change())
+        self.log.peak_torque = np.maximum(self.log.peak_torque, np.abs(self.tau))
+        w = self.reaction_wrench()
+        tz = float(np.linalg.norm(w[2:] if self.model.planar else w[3:]))
+        self.log.max_reaction_torque = max(self.log.max_reaction_torque, tz)
+
+    def target_orientation_matrix(self) -> np.ndarray:
+        return quat_to_rot(self.target.orientation)

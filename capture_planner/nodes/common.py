@@ -1,0 +1,151 @@
+"""What every node of the suite shares: scenario parameters, diagnostics publishing, node start-up.
+
+Every node declares the whole scenario schema (``core.config.SCHEMA``) as ROS parameters with
+descriptions, so one parameter file (``--ros-args --params-file config/paper_table1.yaml``)
+configures the suite; ``scenario_from_parameters`` turns them back into a validated ``Scenario``.
+The URDF path is resolved against the ``config_file`` parameter's folder when given (the entry
+script sets it), else against the package.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticStatus
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from capture_msgs_py import TOPICS, diagnostics
+from capture_msgs_py.topics import DIAGNOSTICS
+from capture_planner.core.config import SCHEMA, ConfigError, Scenario, scenario_from_dict
+
+_KIND_TO_TYPE = {
+    "double": ParameterType.PARAMETER_DOUBLE,
+    "int": ParameterType.PARAMETER_INTEGER,
+    "bool": ParameterType.PARAMETER_BOOL,
+    "string": ParameterType.PARAMETER_STRING,
+    "double_array": ParameterType.PARAMETER_DOUBLE_ARRAY,
+    "string_array": ParameterType.PARAMETER_STRING_ARRAY,
+}
+_KIND_TO_PARAM_TYPE = {
+    "double": Parameter.Type.DOUBLE,
+    "int": Parameter.Type.INTEGER,
+    "bool": Parameter.Type.BOOL,
+    "string": Parameter.Type.STRING,
+    "double_array": Parameter.Type.DOUBLE_ARRAY,
+    "string_array": Parameter.Type.STRING_ARRAY,
+}
+
+
+def declare_scenario_parameters(node: Node) -> None:
+    """Declare every scenario key as a typed, described parameter (plus ``config_file``)."""
+    if not node.has_parameter("config_file"):
+        node.declare_parameter("config_file", "", ParameterDescriptor(
+            description="Scenario file the parameters came from (resolves relative URDF paths).",
+            type=ParameterType.PARAMETER_STRING))
+    for p in SCHEMA:
+        if node.has_parameter(p.key):
+            continue
+        descriptor = ParameterDescriptor(description=p.description, type=_KIND_TO_TYPE[p.kind],
+                                         dynamic_typing=False)
+        default = p.default
+        if p.kind == "double_array" and len(default) == 0:
+            # An empty list has no type in rclpy: declare with the type and no default value.
+            node.declare_parameter(p.key, Parameter.Type.DOUBLE_ARRAY, descriptor)
+        else:
+            node.declare_parameter(p.key, default, descriptor)
+
+
+def scenario_from_parameters(node: Node) -> Scenario:
+    """Read the declared scenario parameters back into a validated Scenario (ConfigError on bad
+    values, naming the key)."""
+    flat: dict[str, Any] = {}
+    for p in SCHEMA:
+        param = node.get_parameter(p.key)
+        if param.type_ == Parameter.Type.NOT_SET:
+            continue
+        value = param.value
+        if p.kind == "double_array":
+            value = [float(x) for x in value]
+        flat[p.key] = value
+    source = node.get_parameter("config_file").value
+    return scenario_from_dict(flat, Path(source).resolve() if source else None)
+
+
+class DiagnosticsPublisher:
+    """Publishes one node's status on /diagnostics: level, message and key-values."""
+
+    def __init__(self, node: Node, name: str) -> None:
+        self.node = node
+        self.name = name
+        spec = TOPICS[DIAGNOSTICS]
+        self.publisher = node.create_publisher(spec.msg_type, spec.name, spec.qos)
+        self.level = diagnostics.OK
+        self.message = "starting"
+        self.values: dict[str, Any] = {}
+
+    def set(self, level: int, message: str, **values: Any) -> None:
+        """Record the current status (published by ``publish``)."""
+        self.level, self.message = level, message
+        self.values.update(values)
+
+    def publish(self, level: int | None = None, message: str | None = None,
+                extra: Iterable[DiagnosticStatus] = (), **values: Any) -> None:
+        if level is not None:
+            self.level = level
+        if message is not None:
+            self.message = message
+        self.values.update(values)
+        clean = {k: (v if not (isinstance(v, float) and not math.isfinite(v)) else str(v))
+                 for k, v in self.values.items()}
+        status = diagnostics.make_status(self.name, self.level, self.message, clean)
+        stamp = self.node.get_clock().now().nanoseconds
+        self.publisher.publish(diagnostics.make_array(stamp, [status, *extra]))
+
+
+def load_node_scenario(node: Node, diag: DiagnosticsPublisher | None = None) -> Scenario | None:
+    """Declare and read the scenario; on a bad value log and publish ERROR and return None."""
+    declare_scenario_parameters(node)
+    try:
+        return scenario_from_parameters(node)
+    except ConfigError as exc:
+        node.get_logger().error(f"bad parameters: {exc}")
+        if diag is not None:
+            diag.publish(diagnostics.ERROR, f"bad parameters: {exc}")
+        return None
+
+
+def spin_node(make_node: Callable[[], Node], args: list[str] | None = None) -> None:
+    """Standard ``main``: init, build the node, spin on a multi-threaded executor, clean shutdown
+    on Ctrl-C."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = make_node()
+        executor = MultiThreadedExecutor(num_threads=2)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            close = getattr(node, "close", None)
+            if callable(close):
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def use_sim_time_override() -> list[Parameter]:
+    """Parameter overrides every suite node gets: sim time from /clock."""
+    return [Parameter("use_sim_time", Parameter.Type.BOOL, True)]
+
+
+__all__ = ["DiagnosticsPublisher", "declare_scenario_parameters", "load_node_scenario",
+           "scenario_from_parameters", "spin_node", "use_sim_time_override", "_KIND_TO_PARAM_TYPE"]

@@ -1,0 +1,230 @@
+"""dynamics_sim: the free-floating servicer + arm + tumbling target, closing the loop in sim time.
+
+Steps ``core.world.CaptureWorld`` at ``sim.rate`` in sim time, ``sim.real_time_factor`` times faster
+than the wall clock, on its own thread; publishes ``/clock`` and the robot, target and sensor
+topics; tracks ``/planner/trajectory`` (feed-forward efforts + joint PD, saturated); reports the
+capture outcome (miss distance, relative speed, cos beta at contact) on ``/diagnostics``.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from trajectory_msgs.msg import JointTrajectory
+
+from capture_msgs_py import (
+    TOPICS,
+    clock_to_msg,
+    diagnostics,
+    joint_state_to_msg,
+    odometry_to_msg,
+    pose_stamped_to_msg,
+    pose_with_covariance_to_msg,
+    trajectory_from_msg,
+    wrench_stamped_to_msg,
+    yaw_to_quaternion,
+)
+from capture_msgs_py.frames import BASE_LINK, TARGET, WORLD
+from capture_msgs_py.topics import (
+    BASE_ODOM,
+    BASE_REACTION_WRENCH,
+    CLOCK,
+    END_EFFECTOR_POSE,
+    JOINT_STATES,
+    PLANNER_TRAJECTORY,
+    TARGET_MEASUREMENT,
+    TARGET_TRUTH,
+)
+from capture_planner.core.target import rot_to_quat
+from capture_planner.core.world import CaptureWorld, JointTrajectoryCommand, TrajectoryError
+from capture_planner.nodes.common import DiagnosticsPublisher, load_node_scenario, spin_node
+
+
+class DynamicsSim(Node):
+    """Simulated free-floating dynamics node (see module docstring).
+
+    Parameters: the scenario schema (``sim.*`` above all) plus ``publish_rate`` [Hz sim time] of the
+    state topics and ``autostart`` (start stepping at construction)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("dynamics_sim", **kwargs)
+        self.diag = DiagnosticsPublisher(self, "dynamics_sim")
+        self.declare_parameter("publish_rate", 50.0)
+        self.declare_parameter("autostart", True)
+        self.declare_parameter("stop_after_capture", 1.0)
+        self.scenario = load_node_scenario(self, self.diag)
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.finished = threading.Event()
+        self.world: CaptureWorld | None = None
+        if self.scenario is None:
+            return
+        try:
+            self.world = CaptureWorld(self.scenario)
+        except (ValueError, FloatingPointError) as exc:
+            self.diag.publish(diagnostics.ERROR, f"cannot build the simulation: {exc}")
+            self.get_logger().error(f"cannot build the simulation: {exc}")
+            return
+        self.joint_names = self.world.model.joint_names
+        self.pubs = {name: self.create_publisher(TOPICS[name].msg_type, name, TOPICS[name].qos)
+                     for name in (CLOCK, JOINT_STATES, BASE_ODOM, END_EFFECTOR_POSE,
+                                  BASE_REACTION_WRENCH, TARGET_TRUTH, TARGET_MEASUREMENT)}
+        spec = TOPICS[PLANNER_TRAJECTORY]
+        self.create_subscription(spec.msg_type, spec.name, self._on_trajectory, spec.qos)
+        self.trajectories_accepted = 0
+        self.trajectories_rejected = 0
+        self._publish(self.world)  # t = 0 state and clock before anything else
+        self.add_on_set_parameters_callback(self._on_parameters)
+        if self.get_parameter("autostart").value:
+            self.start()
+
+    def _on_parameters(self, params: list) -> SetParametersResult:
+        """Setting ``autostart`` to true starts stepping (the entry script does so once every node
+        and the recorder have discovered each other)."""
+        for p in params:
+            if p.name == "autostart" and p.value is True:
+                self.start()
+        return SetParametersResult(successful=True)
+
+    # -- trajectory input -------------------------------------------------------------------------
+    def _on_trajectory(self, msg: JointTrajectory) -> None:
+        world = self.world
+        assert world is not None
+        try:
+            data = trajectory_from_msg(msg)
+            if list(data.joint_names) != list(self.joint_names):
+                raise TrajectoryError(f"joint names {data.joint_names} do not match "
+                                      f"{self.joint_names}")
+            if data.positions is None or data.velocities is None or data.efforts is None:
+                raise TrajectoryError("trajectory needs positions, velocities and efforts")
+            cmd = JointTrajectoryCommand(start=data.start, times=np.asarray(data.times),
+                                         positions=data.positions, velocities=data.velocities,
+                                         efforts=data.efforts, accelerations=data.accelerations)
+            with self._lock:
+                if cmd.start < world.t - 1e-9:
+                    raise TrajectoryError(f"trajectory starts at {cmd.start:.3f} s, already past "
+                                          f"(sim time {world.t:.3f} s)")
+                world.command(cmd)
+            self.trajectories_accepted += 1
+            self.diag.publish(diagnostics.OK, "tracking trajectory", start=cmd.start, end=cmd.end,
+                              accepted=self.trajectories_accepted)
+        except (TrajectoryError, ValueError) as exc:
+            self.trajectories_rejected += 1
+            self.get_logger().warning(f"trajectory rejected: {exc}")
+            self.diag.publish(diagnostics.ERROR, f"trajectory rejected: {exc}",
+                              rejected=self.trajectories_rejected)
+
+    # -- stepping thread ----------------------------------------------------------------------------
+    def start(self) -> None:
+        if self._thread is None and self.world is not None:
+            self._thread = threading.Thread(target=self._run, name="dynamics_sim", daemon=True)
+            self._thread.start()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+
+    def _run(self) -> None:
+        world = self.world
+        assert world is not None
+        s = self.scenario
+        rtf = s["sim.real_time_factor"]
+        pub_period = 1.0 / float(self.get_parameter("publish_rate").value)
+        meas_period = 1.0 / s["sim.sensor_rate"]
+        steps_per_pub = max(1, round(pub_period / world.dt))
+        next_meas = 0.0
+        wall0 = time.monotonic()
+        t_timeout = world.t0 + s["sim.timeout"]
+        stop_after = float(self.get_parameter("stop_after_capture").value)
+        reported = False
+        while not self._stop.is_set() and rclpy.ok(context=self.context):
+            try:
+                with self._lock:
+                    for _ in range(steps_per_pub):
+                        world.step()
+                        if world.t >= next_meas - 1e-9:
+                            self._publish_measurement(world)
+                            next_meas += meas_period
+                    self._publish(world)
+            except FloatingPointError as exc:
+                self.diag.publish(diagnostics.ERROR, str(exc))
+                self.finished.set()
+                return
+            if world.outcome is not None and not reported:
+                reported = True
+                self._report_capture(world)
+            if (reported and world.t >= world.outcome.time + stop_after) or world.t >= t_timeout:
+                if not reported:
+                    self.diag.publish(diagnostics.ERROR, "timeout: no capture",
+                                      sim_time=world.t, trajectories=self.trajectories_accepted)
+                self.finished.set()
+                return
+            # Pace: sim time advances rtf times faster than wall time.
+            lag = world.t / rtf - (time.monotonic() - wall0)
+            if lag > 0:
+                self._stop.wait(lag)
+
+    # -- publishing ---------------------------------------------------------------------------------
+    def _publish_measurement(self, world: CaptureWorld) -> None:
+        pos, quat, cov = world.measure_target()
+        self.pubs[TARGET_MEASUREMENT].publish(pose_with_covariance_to_msg(world.t, WORLD, pos, quat,
+                                                                          cov))
+
+    def _publish(self, world: CaptureWorld) -> None:
+        t = world.t
+        m = world.model
+        self.pubs[CLOCK].publish(clock_to_msg(t))
+        self.pubs[JOINT_STATES].publish(joint_state_to_msg(t, self.joint_names, world.theta,
+                                                           world.dtheta, world.tau))
+        q, v = world.q, world.v
+        if m.planar:
+            pos, quat = np.array([q[0], q[1], 0.0]), yaw_to_quaternion(q[2])
+            lin, ang = np.array([v[0], v[1], 0.0]), np.array([0.0, 0.0, v[2]])
+        else:
+            pos, quat, lin, ang = q[0:3], q[3:7] / np.linalg.norm(q[3:7]), v[0:3], v[3:6]
+        self.pubs[BASE_ODOM].publish(odometry_to_msg(t, WORLD, BASE_LINK, pos, quat, lin, ang,
+                                                     twist_in_world=True))
+        R_e, r_e, _, _ = world.end_effector()
+        self.pubs[END_EFFECTOR_POSE].publish(pose_stamped_to_msg(t, WORLD, r_e, rot_to_quat(R_e)))
+        w = world.reaction_wrench()
+        force, torque = (np.r_[w[0], w[1], 0.0], np.r_[0.0, 0.0, w[2]]) if m.planar else (w[:3], w[3:])
+        R0 = (np.array([[np.cos(q[2]), -np.sin(q[2]), 0], [np.sin(q[2]), np.cos(q[2]), 0], [0, 0, 1]])
+              if m.planar else np.asarray(world.dyn.f_body_poses(q)[2])[:, :3])
+        self.pubs[BASE_REACTION_WRENCH].publish(wrench_stamped_to_msg(t, BASE_LINK, R0.T @ force,
+                                                                      R0.T @ torque))
+        tgt = world.target
+        # REP 105: twist in the child frame 'target' = the body frame of Eq. 7.
+        lin_body = world.target_orientation_matrix().T @ tgt.velocity
+        self.pubs[TARGET_TRUTH].publish(odometry_to_msg(t, WORLD, TARGET, tgt.position,
+                                                        tgt.orientation, lin_body,
+                                                        tgt.angular_velocity))
+
+    def _report_capture(self, world: CaptureWorld) -> None:
+        o = world.outcome
+        assert o is not None
+        level = diagnostics.OK if o.captured else diagnostics.ERROR
+        text = "captured" if o.captured else f"missed by {o.miss_distance * 100:.1f} cm"
+        self.diag.publish(level, text, capture_time=o.time, miss_distance=o.miss_distance,
+                          relative_speed=o.relative_speed, cos_beta=o.cos_beta,
+                          captured=o.captured,
+                          max_base_attitude_change=world.log.max_base_attitude_change,
+                          peak_torque=",".join(f"{x:.4g}" for x in world.log.peak_torque),
+                          max_reaction_torque=world.log.max_reaction_torque)
+        self.get_logger().info(f"capture at t = {o.time:.3f} s: {text}, relative speed "
+                               f"{o.relative_speed:.4f} m/s, cos beta {o.cos_beta:.4f}")
+
+
+def main(args: list[str] | None = None) -> None:
+    spin_node(DynamicsSim, args)
+
+
+if __name__ == "__main__":
+    main()

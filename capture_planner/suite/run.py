@@ -1,0 +1,286 @@
+"""capture-suite: start the whole node suite on a scenario, record everything to MCAP, report.
+
+One process with a multi-threaded executor by default, one process per node with ``--processes``.
+Runs until the simulator reports the capture outcome (or a timeout), shuts down cleanly on Ctrl-C,
+prints a summary and exits non-zero when the capture failed.  DDS stays on this machine
+(``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) on a domain of its own (``--domain-id``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+DEFAULT_CONFIG = "config/paper_table1.yaml"
+NODE_MODULES = {
+    "target_estimator": "capture_planner.nodes.target_estimator",
+    "capture_time": "capture_planner.nodes.capture_time",
+    "planner": "capture_planner.nodes.planner",
+    "dynamics_sim": "capture_planner.nodes.dynamics_sim",
+}
+
+
+@dataclass
+class SuiteResult:
+    """What a run produced: the capture outcome from the simulator's diagnostics, every node's last
+    status, the bag path and its message counts."""
+
+    outcome: dict[str, Any] | None = None
+    statuses: dict[str, dict[str, Any]] = field(default_factory=dict)
+    bag: Path | None = None
+    counts: dict[str, int] = field(default_factory=dict)
+    wall_time: float = 0.0
+    prediction: dict[str, Any] | None = None
+    plan_status: dict[str, Any] | None = None
+    error: str | None = None
+
+    @property
+    def captured(self) -> bool:
+        return bool(self.outcome and self.outcome.get("captured") is True)
+
+
+def _setup_environment(domain_id: int) -> None:
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    os.environ.pop("ROS_LOCALHOST_ONLY", None)
+    os.environ["ROS_DOMAIN_ID"] = str(domain_id)
+
+
+def default_bag_path(scenario_name: str, folder: Path = Path("bags")) -> Path:
+    return folder / f"{scenario_name}-{datetime.now():%Y%m%d-%H%M%S}.mcap"
+
+
+def node_cli_args(config: Path) -> list[str]:
+    """ROS arguments every suite node gets: the scenario parameter file and sim time."""
+    return ["--ros-args", "--params-file", str(config), "-p", "use_sim_time:=true",
+            "-p", f"config_file:={config}"]
+
+
+class _Monitor:
+    """Collects /diagnostics statuses and the latest prediction in the runner."""
+
+    def __init__(self, node: Any) -> None:
+        from capture_msgs_py import TOPICS, diagnostics
+        from capture_msgs_py.topics import CAPTURE_PREDICTION, DIAGNOSTICS
+
+        self.node = node
+        self.statuses: dict[str, dict[str, Any]] = {}
+        self.outcome: dict[str, Any] | None = None
+        self.prediction_stamp: float | None = None
+        self.done = threading.Event()
+        self._diagnostics = diagnostics
+        spec = TOPICS[DIAGNOSTICS]
+        node.create_subscription(spec.msg_type, spec.name, self._on_diagnostics, spec.qos)
+        spec = TOPICS[CAPTURE_PREDICTION]
+        node.create_subscription(spec.msg_type, spec.name, self._on_prediction, spec.qos)
+
+    def _on_prediction(self, msg: Any) -> None:
+        self.prediction_stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+    def _on_diagnostics(self, msg: Any) -> None:
+        for status in msg.status:
+            d = self._diagnostics.status_to_dict(status)
+            self.statuses[status.name] = d
+            values = d.get("values", {})
+            if status.name == "dynamics_sim" and "miss_distance" in values:
+                self.outcome = dict(values, message=d.get("message"), level=d.get("level"))
+                self.done.set()
+            elif status.name == "dynamics_sim" and d.get("message", "").startswith("timeout"):
+                self.outcome = dict(values, message=d.get("message"), level=d.get("level"),
+                                    captured=False)
+                self.done.set()
+
+
+def run_suite(config: str | Path = DEFAULT_CONFIG, bag: str | Path | None = None,
+              processes: bool = False, domain_id: int = 61, timeout: float = 300.0,
+              extra_ros_args: list[str] | None = None, quiet: bool = False) -> SuiteResult:
+    """Run the closed loop once; returns a SuiteResult (never raises for a failed capture)."""
+    _setup_environment(domain_id)
+    import rclpy
+    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.signals import SignalHandlerOptions
+
+    from capture_planner.core.config import load_scenario
+    from capture_planner.nodes.recorder import Recorder
+
+    config = Path(config).resolve()
+    scenario = load_scenario(config)  # validates before anything starts (ConfigError)
+    bag_path = Path(bag) if bag else default_bag_path(scenario.name)
+    bag_path.parent.mkdir(parents=True, exist_ok=True)
+    result = SuiteResult(bag=bag_path)
+    wall0 = time.monotonic()
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
+    cli = node_cli_args(config) + (extra_ros_args or [])
+    children: list[subprocess.Popen] = []
+    nodes: list[Any] = []
+    executor = MultiThreadedExecutor(num_threads=4, context=ctx)
+    spin_thread = None
+    try:
+        recorder = Recorder(bag_path, context=ctx)
+        monitor_node = Node("capture_suite", context=ctx)
+        monitor = _Monitor(monitor_node)
+        nodes += [recorder, monitor_node]
+        if processes:
+            for name, module in NODE_MODULES.items():
+                args = [sys.executable, "-m", module, *cli, "-p", "autostart:=false"] \
+                    if name == "dynamics_sim" else [sys.executable, "-m", module, *cli]
+                children.append(subprocess.Popen(args, env=dict(os.environ),
+                                                 stdout=None if not quiet else subprocess.DEVNULL,
+                                                 stderr=None if not quiet else subprocess.DEVNULL))
+            sim = None
+        else:
+            from capture_planner.nodes.capture_time import CaptureTime
+            from capture_planner.nodes.dynamics_sim import DynamicsSim
+            from capture_planner.nodes.planner import Planner
+            from capture_planner.nodes.target_estimator import TargetEstimator
+
+            for cls in (TargetEstimator, CaptureTime, Planner):
+                nodes.append(cls(context=ctx, cli_args=cli))
+            sim = DynamicsSim(context=ctx, cli_args=cli + ["-p", "autostart:=false"])
+            nodes.append(sim)
+        for n in nodes:
+            executor.add_node(n)
+        spin_thread = threading.Thread(target=executor.spin, daemon=True)
+        spin_thread.start()
+        # Start the clock only once the recorder and the nodes see each other (no lost messages).
+        _wait_for_graph(recorder, monitor_node, timeout=30.0)
+        if sim is not None:
+            if sim.world is None:
+                raise RuntimeError("dynamics_sim could not start (see its diagnostics)")
+            sim.start()
+        else:
+            _start_remote_sim(monitor_node)
+        deadline = time.monotonic() + timeout
+        while not monitor.done.is_set() and time.monotonic() < deadline:
+            monitor.done.wait(0.2)
+            if children and any(c.poll() is not None for c in children):
+                dead = [c.args[2] for c in children if c.poll() is not None]
+                raise RuntimeError(f"node process exited early: {dead}")
+        if not monitor.done.is_set():
+            result.error = f"no capture outcome within {timeout:.0f} s wall"
+        # Let the last messages of the run reach the recorder.
+        time.sleep(0.5)
+        result.outcome = monitor.outcome
+        result.statuses = dict(monitor.statuses)
+    except KeyboardInterrupt:
+        result.error = "interrupted"
+    except Exception as exc:
+        result.error = f"{type(exc).__name__}: {exc}"
+    finally:
+        for c in children:
+            if c.poll() is None:
+                c.send_signal(signal.SIGINT)
+        for c in children:
+            try:
+                c.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                c.kill()
+        executor.shutdown(timeout_sec=2)
+        for n in reversed(nodes):
+            close = getattr(n, "close", None)
+            if callable(close):
+                counts = close()
+                if isinstance(counts, dict):
+                    result.counts = counts
+            n.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+        if spin_thread is not None:
+            spin_thread.join(timeout=5)
+    result.wall_time = time.monotonic() - wall0
+    return result
+
+
+def _wait_for_graph(recorder: Any, monitor: Any, timeout: float) -> None:
+    """Wait until every publishing node has been discovered by the recorder (bounded)."""
+    from capture_msgs_py.topics import CLOCK, JOINT_STATES, PLANNER_TRAJECTORY, TARGET_STATE
+
+    deadline = time.monotonic() + timeout
+    wanted = (CLOCK, JOINT_STATES, TARGET_STATE, PLANNER_TRAJECTORY)
+    while time.monotonic() < deadline:
+        if all(monitor.count_publishers(t) > 0 for t in wanted) and all(
+                s.get_publisher_count() > 0 for s in recorder._subs if s.topic_name in wanted):
+            time.sleep(0.3)
+            return
+        time.sleep(0.05)
+    raise RuntimeError("nodes not discovered within the timeout: is every node running?")
+
+
+def _start_remote_sim(node: Any) -> None:
+    """In --processes mode the simulator waits for ``autostart``: set it over the parameter
+    service."""
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    client = node.create_client(SetParameters, "/dynamics_sim/set_parameters")
+    if not client.wait_for_service(timeout_sec=20.0):
+        raise RuntimeError("dynamics_sim parameter service not available")
+    req = SetParameters.Request()
+    req.parameters = [Parameter(name="autostart", value=ParameterValue(
+        type=ParameterType.PARAMETER_BOOL, bool_value=True))]
+    future = client.call_async(req)
+    deadline = time.monotonic() + 10.0
+    while not future.done() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    if not future.done():
+        raise RuntimeError("dynamics_sim did not answer the start request")
+
+
+def format_summary(result: SuiteResult) -> str:
+    lines = ["capture-suite summary"]
+    o = result.outcome or {}
+    if o:
+        lines += [
+            f"  capture time t_f       : {o.get('capture_time', float('nan')):.3f} s (sim time)",
+            f"  miss distance          : {o.get('miss_distance', float('nan')) * 100:.2f} cm",
+            f"  relative speed         : {o.get('relative_speed', float('nan')):.4f} m/s",
+            f"  cos beta at contact    : {o.get('cos_beta', float('nan')):.4f}",
+            f"  max base attitude change: {o.get('max_base_attitude_change', float('nan')):.4f} rad",
+            f"  peak joint torques     : {o.get('peak_torque', '?')} N m",
+            f"  max base reaction torque: {o.get('max_reaction_torque', float('nan')):.4f} N m",
+            f"  outcome                : {o.get('message', '?')}",
+        ]
+    for name, st in sorted(result.statuses.items()):
+        lines.append(f"  [{st.get('level_name', st.get('level'))}] {name}: {st.get('message', '')}")
+    if result.counts:
+        lines.append(f"  bag                    : {result.bag} ({sum(result.counts.values())} "
+                     f"messages on {len(result.counts)} topics)")
+    lines.append(f"  wall time              : {result.wall_time:.1f} s")
+    if result.error:
+        lines.append(f"  ERROR: {result.error}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="capture-suite", description=__doc__.split("\n\n")[0])
+    p.add_argument("--config", default=DEFAULT_CONFIG, help="scenario parameter file")
+    p.add_argument("--bag", default=None, help="output MCAP (default bags/<scenario>-<time>.mcap)")
+    p.add_argument("--processes", action="store_true", help="one process per node")
+    p.add_argument("--domain-id", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "61")),
+                   help="ROS domain id (default: $ROS_DOMAIN_ID or 61)")
+    p.add_argument("--timeout", type=float, default=300.0, help="wall-clock limit [s]")
+    p.add_argument("--quiet", action="store_true", help="silence node output in --processes mode")
+    args = p.parse_args(argv)
+    from capture_planner.core.config import ConfigError
+
+    try:
+        result = run_suite(args.config, args.bag, args.processes, args.domain_id, args.timeout,
+                           quiet=args.quiet)
+    except ConfigError as exc:
+        print(f"capture-suite: {exc}", file=sys.stderr)
+        return 2
+    print(format_summary(result))
+    return 0 if result.captured and not result.error else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
