@@ -17,6 +17,8 @@ a_ours = R0 (a_pin + w_local x v_local) for the linear part and dw_world = R0 dw
 
 from __future__ import annotations
 
+import tempfile
+from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
 
@@ -27,6 +29,7 @@ import pytest
 
 from capture_planner.core.config import load_scenario
 from capture_planner.core.dynamics import FreeFloatingDynamics, dynamics_from_scenario
+from capture_planner.core.model import load_urdf
 
 ROOT = Path(__file__).resolve().parents[1]
 SYSTEMS = {"planar": ROOT / "config" / "paper_table1.yaml", "spatial": ROOT / "config" / "servicer_7dof.yaml"}
@@ -35,19 +38,143 @@ RTOL = 1e-8
 
 
 # ---------------------------------------------------------------------------------------- helpers
+# A URDF exercising everything the loader accepts: a tree (two branches on the base), rotated joint
+# origins and inertial frames, a non-unit oblique axis, a massive link on a fixed joint (Pinocchio
+# merges it into its parent), prismatic and continuous joints, an offset base COM and an
+# end-effector with a rotated offset.
+GENERAL_URDF = """<?xml version="1.0"?>
+<robot name="general">
+  <link name="base_link"><inertial><origin xyz="0.05 -0.02 0.03" rpy="0.1 -0.2 0.3"/>
+    <mass value="120"/><inertia ixx="12" ixy="0.3" ixz="-0.2" iyy="15" iyz="0.1" izz="18"/></inertial>
+  </link>
+  <joint name="j1" type="revolute"><parent link="base_link"/><child link="l1"/>
+    <origin xyz="0.4 0.1 0.2" rpy="0.3 0.2 -0.5"/><axis xyz="0.2 0.3 0.9"/>
+    <limit lower="-2" upper="2" effort="10" velocity="1"/></joint>
+  <link name="l1"><inertial><origin xyz="0.1 0.02 0.15" rpy="0.4 0.1 0.2"/><mass value="6"/>
+    <inertia ixx="0.12" ixy="0.01" ixz="0.0" iyy="0.1" iyz="-0.01" izz="0.05"/></inertial></link>
+  <joint name="jfix" type="fixed"><parent link="l1"/><child link="lfix"/>
+    <origin xyz="0.0 0.05 0.3" rpy="-0.2 0.5 0.1"/></joint>
+  <link name="lfix"><inertial><origin xyz="0.02 0 0.05" rpy="0 0 0.3"/><mass value="2"/>
+    <inertia ixx="0.02" ixy="0" ixz="0" iyy="0.03" iyz="0" izz="0.01"/></inertial></link>
+  <joint name="j2" type="prismatic"><parent link="lfix"/><child link="l2"/>
+    <origin xyz="0.1 0 0.1" rpy="0 0.3 0"/><axis xyz="1 1 0"/>
+    <limit lower="-0.3" upper="0.3" effort="50" velocity="0.5"/></joint>
+  <link name="l2"><inertial><origin xyz="0.1 0.0 0.05" rpy="0.2 0 0"/><mass value="4"/>
+    <inertia ixx="0.05" ixy="0" ixz="0.005" iyy="0.06" iyz="0" izz="0.03"/></inertial></link>
+  <joint name="j3" type="continuous"><parent link="l2"/><child link="l3"/>
+    <origin xyz="0.3 0.0 0.0" rpy="0.0 0.0 0.7"/><axis xyz="0 1 0"/><limit effort="5" velocity="2"/>
+  </joint>
+  <link name="l3"><inertial><origin xyz="0.0 0.1 0.02" rpy="0 0 0"/><mass value="1.5"/>
+    <inertia ixx="0.01" ixy="0" ixz="0" iyy="0.008" iyz="0" izz="0.012"/></inertial></link>
+  <joint name="j4" type="revolute"><parent link="base_link"/><child link="l4"/>
+    <origin xyz="-0.4 0.0 0.1" rpy="0 0 3.0"/><axis xyz="1 0 0"/>
+    <limit lower="-1" upper="1" effort="5" velocity="1"/></joint>
+  <link name="l4"><inertial><origin xyz="0.0 0.2 0.0" rpy="0 0 0"/><mass value="3"/>
+    <inertia ixx="0.04" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.04"/></inertial></link>
+  <joint name="ee_joint" type="fixed"><parent link="l3"/><child link="tool"/>
+    <origin xyz="0.0 0.2 0.05" rpy="0.3 -0.1 0.2"/></joint>
+  <link name="tool"/>
+</robot>
+"""
+ALL_SYSTEMS = [*SYSTEMS, "general"]
+
+
+@dataclass
+class Oracle:
+    """Our dynamics and the Pinocchio model of the same URDF, with the coordinate maps between them.
+    Pinocchio orders joints depth-first and stores a continuous joint as (cos, sin); ours may order
+    them differently (breadth-first), so joints are matched by name."""
+
+    d: FreeFloatingDynamics
+    pm: pin.Model
+    iq: list[int]  # Pinocchio idx_q of our joint k
+    nqj: list[int]  # its nq (1, or 2 for continuous)
+    iv: list[int]  # Pinocchio idx_v of our joint k
+
+    @classmethod
+    def build(cls, d: FreeFloatingDynamics, urdf: str) -> Oracle:
+        root = pin.JointModelPlanar() if d.model.planar else pin.JointModelFreeFlyer()
+        pm = pin.buildModelFromUrdf(urdf, root)
+        pm.gravity = pin.Motion.Zero()
+        # the scenario may override the base inertial: give Pinocchio the same base
+        base = d.model.bodies[0].inertial
+        pm.inertias[1] = pin.Inertia(base.mass, np.asarray(base.com, float),
+                                     np.asarray(base.inertia, float))
+        names = list(pm.names)
+        assert sorted(names[2:]) == sorted(d.model.joint_names)
+        joints = [pm.joints[names.index(n)] for n in d.model.joint_names]
+        return cls(d, pm, [j.idx_q for j in joints], [j.nq for j in joints], [j.idx_v for j in joints])
+
+    def q_pin(self, q: np.ndarray) -> np.ndarray:
+        d = self.d
+        out = np.zeros(self.pm.nq)
+        if d.model.planar:
+            out[:4] = [q[0], q[1], np.cos(q[2]), np.sin(q[2])]
+        else:
+            out[:7] = q[:7]
+        for k, th in enumerate(q[d.model.base_nq:]):
+            if self.nqj[k] == 2:
+                out[self.iq[k]:self.iq[k] + 2] = [np.cos(th), np.sin(th)]
+            else:
+                out[self.iq[k]] = th
+        return out
+
+    def T(self, q: np.ndarray) -> np.ndarray:
+        """v_pin = T v_ours."""
+        d = self.d
+        R = base_rotation(d, q)
+        T = np.zeros((d.nv, d.nv))
+        if d.model.planar:
+            T[:2, :2] = R[:2, :2].T
+            T[2, 2] = 1.0
+        else:
+            T[:3, :3] = R.T
+            T[3:6, 3:6] = R.T
+        for k in range(d.n):
+            T[self.iv[k], d.nb + k] = 1.0
+        return T
+
+    def accel_from_pin(self, q, v, dv_pin):
+        """Our dv from Pinocchio's dv (same state; v is ours)."""
+        d = self.d
+        R = base_rotation(d, q)
+        vl, wl = _local_twist(d, q, v)
+        dv = np.zeros(d.nv)
+        if d.model.planar:
+            al = np.array([dv_pin[0], dv_pin[1], 0.0])
+            dv[:2] = (R @ (al + np.cross(wl, vl)))[:2]
+            dv[2] = dv_pin[2]
+        else:
+            dv[:3] = R @ (dv_pin[:3] + np.cross(wl, vl))
+            dv[3:6] = R @ dv_pin[3:6]
+        dv[d.nb:] = np.asarray(dv_pin)[self.iv]
+        return dv
+
+    def accel_to_pin(self, q, v, dv):
+        """Pinocchio's dv from ours (inverse of accel_from_pin)."""
+        d = self.d
+        vl, wl = _local_twist(d, q, v)
+        out = self.T(q) @ dv
+        if d.model.planar:
+            out[:2] -= np.cross(wl, vl)[:2]
+        else:
+            out[:3] -= np.cross(wl, vl)
+        return out
+
+
 @cache
-def system(name: str) -> tuple[FreeFloatingDynamics, pin.Model]:
+def system(name: str) -> Oracle:
+    if name == "general":
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "general.urdf"
+            path.write_text(GENERAL_URDF)
+            d = FreeFloatingDynamics(load_urdf(path, "free", "tool"))
+            return Oracle.build(d, str(path))
     scenario = load_scenario(SYSTEMS[name])
     d = dynamics_from_scenario(scenario)
-    urdf = str(scenario.resolve_path(scenario["scenario.urdf"]))
-    root = pin.JointModelPlanar() if d.model.planar else pin.JointModelFreeFlyer()
-    pm = pin.buildModelFromUrdf(urdf, root)
-    pm.gravity = pin.Motion.Zero()
-    # the scenario may override the base inertial: give Pinocchio the same base
-    base = d.model.bodies[0].inertial
-    pm.inertias[1] = pin.Inertia(base.mass, np.asarray(base.com, float), np.asarray(base.inertia, float))
-    assert list(pm.names)[2:] == d.model.joint_names
-    return d, pm
+    o = Oracle.build(d, str(scenario.resolve_path(scenario["scenario.urdf"])))
+    assert list(o.pm.names)[2:] == d.model.joint_names  # chains: same order
+    return o
 
 
 def call(f: ca.Function, *args) -> list[np.ndarray]:
@@ -74,24 +201,6 @@ def base_rotation(d: FreeFloatingDynamics, q: np.ndarray) -> np.ndarray:
     return pin.Quaternion(q[6], q[3], q[4], q[5]).normalized().toRotationMatrix()
 
 
-def q_to_pin(d: FreeFloatingDynamics, q: np.ndarray) -> np.ndarray:
-    if d.model.planar:
-        return np.concatenate([q[:2], [np.cos(q[2]), np.sin(q[2])], q[3:]])
-    return q.copy()
-
-
-def T_matrix(d: FreeFloatingDynamics, q: np.ndarray) -> np.ndarray:
-    """v_pin = T v_ours."""
-    R = base_rotation(d, q)
-    T = np.eye(d.nv)
-    if d.model.planar:
-        T[:2, :2] = R[:2, :2].T
-    else:
-        T[:3, :3] = R.T
-        T[3:6, 3:6] = R.T
-    return T
-
-
 def _local_twist(d, q, v):
     """(v_local, w_local) of the base in base axes, 3-vectors, from our v."""
     R = base_rotation(d, q)
@@ -100,34 +209,6 @@ def _local_twist(d, q, v):
     else:
         vw, ww = v[:3], v[3:6]
     return R.T @ vw, R.T @ ww
-
-
-def accel_from_pin(d, q, v, dv_pin):
-    """Our dv from Pinocchio's dv (same state; v is ours)."""
-    R = base_rotation(d, q)
-    vl, wl = _local_twist(d, q, v)
-    dv = np.array(dv_pin, float).copy()
-    if d.model.planar:
-        al = np.array([dv_pin[0], dv_pin[1], 0.0])
-        dv[:2] = (R @ (al + np.cross(wl, vl)))[:2]
-    else:
-        dv[:3] = R @ (dv_pin[:3] + np.cross(wl, vl))
-        dv[3:6] = R @ dv_pin[3:6]
-    return dv
-
-
-def accel_to_pin(d, q, v, dv):
-    """Pinocchio's dv from ours (inverse of accel_from_pin)."""
-    R = base_rotation(d, q)
-    vl, wl = _local_twist(d, q, v)
-    out = np.array(dv, float).copy()
-    if d.model.planar:
-        aw = np.array([dv[0], dv[1], 0.0])
-        out[:2] = (R.T @ aw - np.cross(wl, vl))[:2]
-    else:
-        out[:3] = R.T @ dv[:3] - np.cross(wl, vl)
-        out[3:6] = R.T @ dv[3:6]
-    return out
 
 
 def random_states(d: FreeFloatingDynamics, n: int, seed: int):
@@ -154,34 +235,38 @@ def random_states(d: FreeFloatingDynamics, n: int, seed: int):
 
 
 # ------------------------------------------------------------------------------ Pinocchio oracle
-@pytest.mark.parametrize("name", list(SYSTEMS))
+@pytest.mark.parametrize("name", ALL_SYSTEMS)
 def test_mass_matrix_matches_pinocchio(name):
-    d, pm = system(name)
+    o = system(name)
+    d, pm = o.d, o.pm
     data = pm.createData()
     for k, (q, v, _) in enumerate(random_states(d, N_STATES, seed=1)):
         M = call(d.f_mass_matrix, q)[0]
-        Mp = pin.crba(pm, data, q_to_pin(d, q))
+        Mp = pin.crba(pm, data, o.q_pin(q))
         Mp = np.triu(Mp) + np.triu(Mp, 1).T
-        T = T_matrix(d, q)
-        assert_rel(M, T.T @ Mp @ T, what=f"{name} M state {k}")
+        T = o.T(q)
+        M_ref = T.T @ Mp @ T
+        assert_rel(M, M_ref, what=f"{name} M state {k}")
         assert np.allclose(M, M.T, rtol=0, atol=1e-12 * np.abs(M).max())
-        # reduced inertia of Eq. 6: the Schur complement is invariant to the base parametrisation
+        # reduced inertia of Eq. 6 (the Schur complement does not depend on the base parametrisation)
         nb = d.nb
-        H_pin = Mp[nb:, nb:] - Mp[nb:, :nb] @ np.linalg.solve(Mp[:nb, :nb], Mp[:nb, nb:])
+        H_pin = M_ref[nb:, nb:] - M_ref[nb:, :nb] @ np.linalg.solve(M_ref[:nb, :nb], M_ref[:nb, nb:])
         H, _ = call(d.f_reduced_dynamics, q, v[nb:], call(d.f_momentum, q, v)[0])
         assert_rel(H, H_pin, what=f"{name} H state {k}")
         assert np.all(np.linalg.eigvalsh(0.5 * (H + H.T)) > 0)
 
 
-@pytest.mark.parametrize("name", list(SYSTEMS))
+@pytest.mark.parametrize("name", ALL_SYSTEMS)
 def test_forward_dynamics_matches_pinocchio_aba(name):
-    d, pm = system(name)
+    o = system(name)
+    d, pm = o.d, o.pm
     data = pm.createData()
     nb = d.nb
     for k, (q, v, tau) in enumerate(random_states(d, N_STATES, seed=2)):
-        tau_full = np.concatenate([np.zeros(nb), tau])  # zero wrench on the base
-        dv_pin = pin.aba(pm, data, q_to_pin(d, q), T_matrix(d, q) @ v, tau_full)
-        dv_ref = accel_from_pin(d, q, v, dv_pin)
+        T = o.T(q)
+        tau_pin = np.linalg.solve(T.T, np.concatenate([np.zeros(nb), tau]))  # zero base wrench
+        dv_pin = pin.aba(pm, data, o.q_pin(q), T @ v, tau_pin)
+        dv_ref = o.accel_from_pin(q, v, dv_pin)
         dv = call(d.f_forward_dynamics, q, v, tau)[0].ravel()
         assert_rel(dv, dv_ref, what=f"{name} forward dynamics state {k}")
         assert_rel(dv[:nb], dv_ref[:nb], what=f"{name} base accelerations state {k}")
@@ -194,30 +279,32 @@ def test_forward_dynamics_matches_pinocchio_aba(name):
         assert_rel(ddtheta, dv_ref[nb:], what=f"{name} reduced joint accelerations state {k}")
 
 
-@pytest.mark.parametrize("name", list(SYSTEMS))
+@pytest.mark.parametrize("name", ALL_SYSTEMS)
 def test_inverse_dynamics_matches_pinocchio_rnea(name):
-    d, pm = system(name)
+    o = system(name)
+    d, pm = o.d, o.pm
     data = pm.createData()
     rng = np.random.default_rng(3)
     for k, (q, v, _) in enumerate(random_states(d, N_STATES, seed=3)):
         dv = rng.normal(0, 1, d.nv)
         Q = call(d.f_inverse_dynamics, q, v, dv)[0].ravel()
-        T = T_matrix(d, q)
-        Q_pin = pin.rnea(pm, data, q_to_pin(d, q), T @ v, accel_to_pin(d, q, v, dv))
+        T = o.T(q)
+        Q_pin = pin.rnea(pm, data, o.q_pin(q), T @ v, o.accel_to_pin(q, v, dv))
         assert_rel(Q, T.T @ Q_pin, what=f"{name} inverse dynamics state {k}")
         # bias = inverse dynamics at zero acceleration
         c = call(d.f_bias, q, v)[0].ravel()
-        c_pin = T.T @ pin.rnea(pm, data, q_to_pin(d, q), T @ v, accel_to_pin(d, q, v, np.zeros(d.nv)))
+        c_pin = T.T @ pin.rnea(pm, data, o.q_pin(q), T @ v, o.accel_to_pin(q, v, np.zeros(d.nv)))
         assert_rel(c, c_pin, what=f"{name} bias state {k}")
 
 
-@pytest.mark.parametrize("name", list(SYSTEMS))
+@pytest.mark.parametrize("name", ALL_SYSTEMS)
 def test_kinematics_com_momentum_energy_match_pinocchio(name):
-    d, pm = system(name)
+    o = system(name)
+    d, pm = o.d, o.pm
     data = pm.createData()
     fid = pm.getFrameId(d.model.ee_name)
     for k, (q, v, _) in enumerate(random_states(d, N_STATES, seed=4)):
-        qp, vp = q_to_pin(d, q), T_matrix(d, q) @ v
+        qp, vp = o.q_pin(q), o.T(q) @ v
         pin.forwardKinematics(pm, data, qp, vp)
         pin.updateFramePlacements(pm, data)
         R_e, r_e, v_e, w_e = call(d.f_end_effector, q, v)
@@ -238,9 +325,10 @@ def test_kinematics_com_momentum_energy_match_pinocchio(name):
         assert_rel(call(d.f_kinetic_energy, q, v)[0].ravel(), [T_ref], what=f"{name} energy state {k}")
 
 
-@pytest.mark.parametrize("name", list(SYSTEMS))
+@pytest.mark.parametrize("name", ALL_SYSTEMS)
 def test_generalized_jacobian_gives_end_effector_twist_at_zero_momentum(name):
-    d, pm = system(name)
+    o = system(name)
+    d, pm = o.d, o.pm
     data = pm.createData()
     fid = pm.getFrameId(d.model.ee_name)
     for k, (q, v, _) in enumerate(random_states(d, 20, seed=5)):
@@ -248,7 +336,7 @@ def test_generalized_jacobian_gives_end_effector_twist_at_zero_momentum(name):
         vb = call(d.f_base_velocity, q, dtheta, np.zeros(d.nb))[0].ravel()
         v0 = np.concatenate([vb, dtheta])
         assert np.linalg.norm(call(d.f_momentum, q, v0)[0]) < 1e-9 * d.model.total_mass
-        pin.forwardKinematics(pm, data, q_to_pin(d, q), T_matrix(d, q) @ v0)
+        pin.forwardKinematics(pm, data, o.q_pin(q), o.T(q) @ v0)
         vel = pin.getFrameVelocity(pm, data, fid, pin.LOCAL_WORLD_ALIGNED)
         J = call(d.f_generalized_jacobian, q)[0]
         assert_rel(J @ dtheta, np.concatenate([vel.linear, vel.angular]), what=f"{name} J* state {k}")
@@ -274,15 +362,15 @@ def base_inertial_wrench(d: FreeFloatingDynamics, q, v, dv) -> np.ndarray:
 @cache
 def momentum_rate(name: str) -> ca.Function:
     """(q, v, dv) -> dh/dt, the total momentum rate (about the world origin)."""
-    d, _ = system(name)
+    d = system(name).d
     h = d.momentum_expr
     hdot = ca.jacobian(h, d.q) @ d.qdot(d.q, d.v) + ca.jacobian(h, d.v) @ d.dv
     return ca.Function("hdot", [d.q, d.v, d.dv], [hdot])
 
 
-@pytest.mark.parametrize("name", list(SYSTEMS))
+@pytest.mark.parametrize("name", ALL_SYSTEMS)
 def test_reaction_wrench_equals_base_newton_euler(name):
-    d, _ = system(name)
+    d = system(name).d
     for k, (q, v, tau) in enumerate(random_states(d, N_STATES, seed=6)):
         dv = call(d.f_forward_dynamics, q, v, tau)[0].ravel()
         w_com, w_j1 = (x.ravel() for x in call(d.f_reaction_wrench, q, v, dv))
@@ -306,12 +394,12 @@ def test_reaction_wrench_equals_base_newton_euler(name):
         assert_rel(w_j1, ref_j1, rtol=1e-7, what=f"{name} reaction wrench about joint 1 state {k}")
 
 
-@pytest.mark.parametrize("name", list(SYSTEMS))
+@pytest.mark.parametrize("name", ALL_SYSTEMS)
 def test_eq13_summed_from_base_is_identically_zero(name):
     """Eq. 13 as printed sums i = 0..n: adding the base's own inertia force -[m0 a0; I0 dw0 + ...]
     to the arm's sum gives minus the total momentum rate, which is zero in free floating (no external
     force).  Hence the corrected Eq. 13 must sum over the arm i = 1..n only."""
-    d, _ = system(name)
+    d = system(name).d
     hdot = momentum_rate(name)
     for k, (q, v, tau) in enumerate(random_states(d, 20, seed=7)):
         dv = call(d.f_forward_dynamics, q, v, tau)[0].ravel()
@@ -329,7 +417,7 @@ def test_eq13_summed_from_base_is_identically_zero(name):
 # ------------------------------------------------------------------------------- paper numbers
 def test_paper_initial_tip_and_com():
     """Sec. 5.1: theta = (pi/6, pi/4), base at the origin."""
-    d, _ = system("planar")
+    d = system("planar").d
     x = d.state([np.pi / 6, np.pi / 4])
     q, v = d.split(x)
     _, r_e, _, _ = call(d.f_end_effector, q, v)
