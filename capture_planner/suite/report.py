@@ -1,0 +1,233 @@
+"""capture-report: the metrics of a recorded run and the paper's figures (Fig. 5-10) as PNG.
+
+Reads a bag written by the suite (or any bag with the suite's topics), uses message header stamps
+(sim time) as the time axis, t = 0 at the plan's start (the paper's t0) when a trajectory was
+recorded, and saves next to the bag (or into ``--out``):
+fig5_joints.png, fig6_torques.png, fig7_base_attitude.png, fig8_base_translation.png,
+fig9_tip_xy.png, fig10_reaction_torque.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from capture_planner.bag import BagError, BagReader
+
+REPORT_TOPICS = ("/joint_states", "/base/odom", "/end_effector/pose", "/base/reaction_wrench",
+                 "/planner/trajectory", "/capture/prediction", "/diagnostics", "/target/truth")
+
+
+@dataclass
+class RunData:
+    """Time series of a run (sim time [s])."""
+
+    joint_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    joint_pos: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    joint_eff: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    joint_names: list[str] = field(default_factory=list)
+    base_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    base_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    base_yaw: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    tip_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    tip_xyz: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    wrench_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    wrench_torque: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    plan: Any = None
+    prediction: Any = None
+    outcome: dict[str, Any] | None = None
+    statuses: dict[str, dict[str, Any]] = field(default_factory=dict)
+    counts: dict[str, int] = field(default_factory=dict)
+
+
+def _stamp(msg: Any) -> float:
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+def read_run(bag: str | Path) -> RunData:
+    """Deserialize the suite's topics from a bag (raises BagError for a missing/corrupt bag)."""
+    from rclpy.serialization import deserialize_message
+
+    from capture_msgs_py import diagnostics, odometry_from_msg, quaternion_to_yaw, trajectory_from_msg
+    from capture_msgs_py.topics import message_class
+
+    reader = BagReader(bag)
+    if reader.truncated:
+        reader = BagReader(bag, recover=True)
+    run = RunData(counts=dict(reader.message_counts))
+    jt, jp, je, bt, bxy, byaw, tt, txyz, wt, wtq = ([] for _ in range(10))
+    for m in reader.messages(topics=REPORT_TOPICS):
+        msg = deserialize_message(m.data, message_class(m.type))
+        if m.topic == "/joint_states":
+            jt.append(_stamp(msg))
+            jp.append(list(msg.position))
+            je.append(list(msg.effort) if len(msg.effort) else [math.nan] * len(msg.position))
+            run.joint_names = list(msg.name)
+        elif m.topic == "/base/odom":
+            od = odometry_from_msg(msg)
+            bt.append(od.stamp)
+            bxy.append(od.position)
+            byaw.append(quaternion_to_yaw(od.quaternion))
+        elif m.topic == "/end_effector/pose":
+            p = msg.pose.position
+            tt.append(_stamp(msg))
+            txyz.append([p.x, p.y, p.z])
+        elif m.topic == "/base/reaction_wrench":
+            w = msg.wrench.torque
+            wt.append(_stamp(msg))
+            wtq.append([w.x, w.y, w.z])
+        elif m.topic == "/planner/trajectory":
+            run.plan = trajectory_from_msg(msg)
+        elif m.topic == "/capture/prediction":
+            run.prediction = odometry_from_msg(msg, twist_in_world=True)
+        elif m.topic == "/diagnostics":
+            for st in msg.status:
+                d = diagnostics.status_to_dict(st)
+                run.statuses[st.name] = d
+                if st.name == "dynamics_sim" and "miss_distance" in d.get("values", {}):
+                    run.outcome = d["values"]
+    run.joint_t, run.joint_pos, run.joint_eff = np.array(jt), np.array(jp), np.array(je)
+    run.base_t, run.base_xy, run.base_yaw = np.array(bt), np.array(bxy).reshape(-1, 3), \
+        np.unwrap(np.array(byaw)) if byaw else np.zeros(0)
+    run.tip_t, run.tip_xyz = np.array(tt), np.array(txyz).reshape(-1, 3)
+    run.wrench_t, run.wrench_torque = np.array(wt), np.array(wtq).reshape(-1, 3)
+    return run
+
+
+def metrics(run: RunData) -> dict[str, Any]:
+    """Headline numbers of a run."""
+    out: dict[str, Any] = {"messages": sum(run.counts.values()), "topics": len(run.counts)}
+    if run.outcome:
+        out.update({k: run.outcome.get(k) for k in ("capture_time", "miss_distance",
+                                                     "relative_speed", "cos_beta", "captured")})
+    if run.base_yaw.size:
+        out["max_base_attitude_change"] = float(np.max(np.abs(run.base_yaw - run.base_yaw[0])))
+        out["max_base_translation"] = float(np.max(np.linalg.norm(run.base_xy - run.base_xy[0],
+                                                                  axis=1)))
+    if run.joint_eff.size:
+        out["peak_torques"] = np.nanmax(np.abs(run.joint_eff), axis=0).round(4).tolist()
+    if run.wrench_torque.size:
+        out["max_reaction_torque"] = float(np.max(np.linalg.norm(run.wrench_torque, axis=1)))
+    if run.plan is not None:
+        out["plan_start"] = run.plan.start
+        out["plan_duration"] = float(run.plan.times[-1])
+    return out
+
+
+def save_figures(run: RunData, out_dir: Path, effort_limits: list[float] | None = None) -> list[Path]:
+    """Save Fig. 5-10 as PNG; returns the paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = run.plan.start if run.plan is not None else 0.0
+    paths: list[Path] = []
+
+    def finish(fig: Any, name: str, title: str) -> None:
+        fig.suptitle(title)
+        fig.tight_layout()
+        path = out_dir / name
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        paths.append(path)
+
+    names = run.joint_names or [f"joint{i + 1}" for i in range(run.joint_pos.shape[1]
+                                                               if run.joint_pos.ndim == 2 else 0)]
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for i, name in enumerate(names):
+        ax.plot(run.joint_t - t0, run.joint_pos[:, i], label=f"{name} (simulated)")
+        if run.plan is not None and run.plan.positions is not None:
+            ax.plot(run.plan.times + run.plan.start - t0, run.plan.positions[:, i], "--",
+                    label=f"{name} (plan x*)")
+    ax.set(xlabel="t - t0 [s]", ylabel="joint angle [rad]")
+    ax.grid(True)
+    ax.legend(fontsize=8)
+    finish(fig, "fig5_joints.png", "Fig. 5: joint trajectories")
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for i, name in enumerate(names):
+        ax.plot(run.joint_t - t0, run.joint_eff[:, i], label=f"{name} applied")
+        if run.plan is not None and run.plan.efforts is not None:
+            ax.plot(run.plan.times + run.plan.start - t0, run.plan.efforts[:, i], "--",
+                    label=f"{name} plan tau*")
+    for lim in effort_limits or []:
+        ax.axhline(lim, color="k", lw=0.8, ls=":")
+        ax.axhline(-lim, color="k", lw=0.8, ls=":")
+    ax.set(xlabel="t - t0 [s]", ylabel="joint torque [N m]")
+    ax.grid(True)
+    ax.legend(fontsize=8)
+    finish(fig, "fig6_torques.png", "Fig. 6: joint control torques with limits")
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.plot(run.base_t - t0, run.base_yaw - (run.base_yaw[0] if run.base_yaw.size else 0.0))
+    ax.set(xlabel="t - t0 [s]", ylabel="base attitude change [rad]")
+    ax.grid(True)
+    finish(fig, "fig7_base_attitude.png", "Fig. 7: attitude change of the base spacecraft")
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    if run.base_xy.size:
+        ax.plot(run.base_t - t0, run.base_xy[:, 0] - run.base_xy[0, 0], label="x")
+        ax.plot(run.base_t - t0, run.base_xy[:, 1] - run.base_xy[0, 1], label="y")
+    ax.set(xlabel="t - t0 [s]", ylabel="base displacement [m]")
+    ax.grid(True)
+    ax.legend()
+    finish(fig, "fig8_base_translation.png", "Fig. 8: linear motion of the base spacecraft")
+
+    fig, ax = plt.subplots(figsize=(6, 5))
+    if run.tip_xyz.size:
+        sel = run.tip_t >= t0 - 1e-9
+        ax.plot(run.tip_xyz[sel, 0], run.tip_xyz[sel, 1], label="end-effector path")
+        ax.plot(*run.tip_xyz[sel][0, :2], "go", label="start")
+    if run.prediction is not None:
+        ax.plot(run.prediction.position[0], run.prediction.position[1], "r*", ms=12,
+                label="predicted grasp point")
+    ax.set(xlabel="x [m]", ylabel="y [m]")
+    ax.axis("equal")
+    ax.grid(True)
+    ax.legend(fontsize=8)
+    finish(fig, "fig9_tip_xy.png", "Fig. 9: XY path of the end-effector")
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    if run.wrench_torque.size:
+        ax.plot(run.wrench_t - t0, run.wrench_torque[:, 2], label="tau_br,z")
+    ax.set(xlabel="t - t0 [s]", ylabel="reaction torque [N m]")
+    ax.grid(True)
+    finish(fig, "fig10_reaction_torque.png", "Fig. 10: reaction torque at the base COM (Eq. 13)")
+    return paths
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="capture-report", description=__doc__.split("\n\n")[0])
+    p.add_argument("bag", help="MCAP bag written by capture-suite")
+    p.add_argument("--out", default=None, help="folder for the PNG figures (default: next to the "
+                   "bag, <bag stem>_figures/)")
+    p.add_argument("--effort-limit", type=float, nargs="*", default=None,
+                   help="torque limits to draw [N m] (default: 3 N m, the paper's)")
+    args = p.parse_args(argv)
+    try:
+        run = read_run(args.bag)
+    except BagError as exc:
+        print(f"capture-report: {exc}", file=sys.stderr)
+        return 2
+    m = metrics(run)
+    print(f"capture-report: {args.bag}")
+    for k, v in m.items():
+        print(f"  {k:26s}: {v}")
+    out = Path(args.out) if args.out else Path(args.bag).with_suffix("").parent / (
+        Path(args.bag).stem + "_figures")
+    limits = args.effort_limit if args.effort_limit is not None else [3.0]
+    for path in save_figures(run, out, limits):
+        print(f"  saved {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
