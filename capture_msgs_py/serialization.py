@@ -1,0 +1,41 @@
+"""Exact CDR serialization.
+
+``rclpy.serialization.serialize_message`` may return more bytes than the CDR message (its size
+estimate, with uninitialised trailing bytes; e.g. +8 for a JointState without efforts).  Strict
+readers (``rosbags``) reject such data, and ``ros2 bag record`` stores the exact wire bytes.
+:func:`serialize_exact` trims the surplus: the exact length is the shortest prefix that still
+deserializes (found by bisection).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from rclpy.serialization import deserialize_message, serialize_message
+
+
+def _parses(data: bytes, msg_type: Any) -> bool:
+    try:
+        deserialize_message(data, msg_type)
+    except Exception:
+        return False
+    return True
+
+
+def serialize_exact(msg: Any) -> bytes:
+    """CDR bytes of ``msg`` (with the 4-byte encapsulation header), exactly as on the wire."""
+    data = serialize_message(msg)
+    msg_type = type(msg)
+    lo, hi = 4, len(data)  # data[:hi] parses; find the smallest such prefix
+    if _parses(data[:lo], msg_type):
+        return data[:lo]
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if _parses(data[:mid], msg_type):
+            hi = mid
+        else:
+            lo = mid
+    return data[:hi]
+
+
+__all__ = ["serialize_exact"]
