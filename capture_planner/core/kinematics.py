@@ -1,0 +1,217 @@
+"""End-effector kinematics of the free-floating arm: inverse kinematics branches and reach checks.
+
+Two position maps of the end-effector (world frame F0, metres) are used:
+
+* **fixed base** ``r_e(theta; base_pose)``: Eq. 1 with the base pose known (the state at t0).
+* **fixed system COM** ``r_e(theta; yaw, r_c)``: the base translation is eliminated with the system
+  centre of mass r_c, which does not move in free floating (no external force, Sec. 5.1), so
+  p0 = r_c - g(yaw, theta) with g = com(q) - p0 (the "virtual manipulator").  This is the map that
+  holds at the capture time t_f: the base attitude at t_f is path dependent and not known before
+  the plan, so IK at t_f uses the predicted attitude (the attitude at t0).
+
+IK is solved numerically (damped Gauss-Newton from a grid of seeds, batched with ``Function.map``)
+so any serial arm works; distinct converged solutions inside the joint limits are the IK branches
+(the paper's 2-link arm: elbow up / elbow down).  Planar scenarios use positions [x, y]; a third
+entry given with them is ignored.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .dynamics import FreeFloatingDynamics
+
+
+@dataclass(frozen=True)
+class IKSolution:
+    """One IK branch: joint angles [rad], residual [m]."""
+
+    theta: np.ndarray
+    residual: float
+
+
+class ArmKinematics:
+    """Position kinematics and IK of a free-floating arm (planar or spatial root joint)."""
+
+    def __init__(self, dynamics: FreeFloatingDynamics, seeds_per_joint: int = 4,
+                 max_seeds: int = 64) -> None:
+        self.dyn = dynamics
+        m = dynamics.model
+        self.n = dynamics.n
+        self.planar = m.planar
+        self.dim = 2 if m.planar else 3
+        self.lower = np.where(np.isfinite(m.lower), m.lower, -np.pi)
+        self.upper = np.where(np.isfinite(m.upper), m.upper, np.pi)
+        d = dynamics
+        nbq = m.base_nq
+        theta = ca.SX.sym("theta", self.n)
+        pose = ca.SX.sym("base_pose", nbq)
+        q = ca.vertcat(pose, theta)
+        _, r_e, _, _ = d.end_effector(q, ca.SX.zeros(d.nv))
+        r_e = r_e[:self.dim]
+        self.f_ee_fixed_base = ca.Function("ee_fixed_base", [theta, pose], [r_e])
+        # Fixed system COM: base frame origin p0 = r_c - (com(q) - p0); com is affine in p0 with unit
+        # coefficient, so evaluating com at p0 = 0 gives g(attitude, theta).
+        att = pose[3:] if not self.planar else pose[2]
+        rc = ca.SX.sym("r_c", 3)
+        q0 = ca.vertcat(ca.SX.zeros(3), att, theta) if not self.planar else \
+            ca.vertcat(0, 0, att, theta)
+        g = d.f_com(q0)
+        p0 = rc - g
+        q_c = ca.vertcat(p0[:2], att, theta) if self.planar else ca.vertcat(p0, att, theta)
+        _, r_c_ee, _, _ = d.end_effector(q_c, ca.SX.zeros(d.nv))
+        r_c_ee = r_c_ee[:self.dim]
+        att_sym = ca.SX.sym("attitude", 1 if self.planar else 4)
+        r_c_ee = ca.substitute(r_c_ee, att, att_sym)
+        self.f_ee_fixed_com = ca.Function("ee_fixed_com", [theta, att_sym, rc], [r_c_ee])
+        # One damped least-squares Newton step for each map: theta+ = theta + J^T (J J^T + l I)^-1 e
+        target = ca.SX.sym("target", self.dim)
+        self._step_base = self._newton_step(theta, r_e, target, [pose])
+        self._step_com = self._newton_step(theta, ca.substitute(r_c_ee, att_sym, att_sym),
+                                           target, [att_sym, rc])
+        grid = [np.linspace(lo, hi, seeds_per_joint + 2)[1:-1] for lo, hi in zip(self.lower, self.upper,
+                                                                                  strict=True)]
+        if seeds_per_joint ** self.n <= max_seeds:
+            seeds = np.array(list(itertools.product(*grid)))
+        else:
+            rng = np.random.default_rng(0)
+            seeds = self.lower + rng.random((max_seeds, self.n)) * (self.upper - self.lower)
+        self.seeds = seeds
+
+    @staticmethod
+    def _newton_step(theta: ca.SX, r: ca.SX, target: ca.SX, params: list[ca.SX]) -> ca.Function:
+        J = ca.jacobian(r, theta)
+        e = target - r
+        lam = 1e-8
+        step = J.T @ ca.solve(J @ J.T + lam * ca.SX.eye(r.shape[0]), e)
+        # limit the step to 0.5 rad (robust far from a solution)
+        scale = ca.fmin(1, 0.5 / (ca.norm_inf(step) + 1e-300))
+        return ca.Function("ik_step", [theta, target, *params], [theta + scale * step, ca.norm_2(e)])
+
+    # ------------------------------------------------------------------ maps
+    def position_fixed_base(self, theta: np.ndarray, base_pose: np.ndarray) -> np.ndarray:
+        """End-effector position [m] (world) at joint angles ``theta`` and a known base pose."""
+        return np.asarray(self.f_ee_fixed_base(theta, base_pose)).ravel()
+
+    def position_fixed_com(self, theta: np.ndarray, attitude: float | np.ndarray,
+                           com: np.ndarray) -> np.ndarray:
+        """End-effector position [m] with base attitude ``attitude`` (planar yaw [rad] or quaternion
+        xyzw) and the base translation set by the system COM ``com`` (3,) [m]."""
+        return np.asarray(self.f_ee_fixed_com(theta, attitude, _as3(com))).ravel()
+
+    # ------------------------------------------------------------------ IK
+    def _solve(self, step: ca.Function, target: np.ndarray, params: list[np.ndarray],
+               seeds: np.ndarray, iterations: int = 40, tol: float = 1e-10) -> list[IKSolution]:
+        k = len(seeds)
+        fmap = step.map(k)
+        th = seeds.T.copy()
+        tgt = np.repeat(np.asarray(target, float)[:self.dim, None], k, axis=1)
+        pars = [np.repeat(np.atleast_1d(np.asarray(p, float))[:, None], k, axis=1) for p in params]
+        res = np.full(k, np.inf)
+        for _ in range(iterations):
+            th_new, r = fmap(th, tgt, *pars)
+            res = np.asarray(r).ravel()
+            th = np.asarray(th_new)
+            if np.all(res < tol):
+                break
+        _, r = fmap(th, tgt, *pars)
+        res = np.asarray(r).ravel()
+        out: list[IKSolution] = []
+        for j in range(k):
+            t = _wrap(th[:, j])
+            if res[j] > 1e-7 or np.any(t < self.lower - 1e-9) or np.any(t > self.upper + 1e-9):
+                continue
+            if any(np.max(np.abs(t - s.theta)) < 1e-4 for s in out):
+                continue
+            out.append(IKSolution(theta=t, residual=float(res[j])))
+        return out
+
+    def ik_fixed_base(self, target: np.ndarray, base_pose: np.ndarray,
+                      reference: np.ndarray | None = None) -> list[IKSolution]:
+        """All IK branches (inside the joint limits) reaching ``target`` [m] with the base at
+        ``base_pose``; sorted by distance to ``reference`` (joint angles) when given."""
+        seeds = self.seeds if reference is None else np.vstack([reference, self.seeds])
+        sols = self._solve(self._step_base, target, [base_pose], seeds)
+        return _sort(sols, reference)
+
+    def ik_fixed_com(self, target: np.ndarray, attitude: float | np.ndarray, com: np.ndarray,
+                     reference: np.ndarray | None = None) -> list[IKSolution]:
+        """All IK branches reaching ``target`` [m] with base attitude ``attitude`` and fixed system
+        COM ``com`` [m] (the pose at t_f predicted with the attitude unchanged)."""
+        seeds = self.seeds if reference is None else np.vstack([reference, self.seeds])
+        sols = self._solve(self._step_com, target, [np.atleast_1d(attitude), _as3(com)], seeds)
+        return _sort(sols, reference)
+
+    def nearest_fixed_base(self, target: np.ndarray, base_pose: np.ndarray,
+                           reference: np.ndarray) -> IKSolution | None:
+        """The IK branch nearest ``reference``, trying the reference as seed first (fast path)."""
+        sols = self._solve(self._step_base, target, [base_pose], np.atleast_2d(reference), 20)
+        if sols:
+            return sols[0]
+        sols = self.ik_fixed_base(target, base_pose, reference)
+        return sols[0] if sols else None
+
+    def nearest_fixed_com(self, target: np.ndarray, attitude: float | np.ndarray, com: np.ndarray,
+                          reference: np.ndarray) -> IKSolution | None:
+        """Fixed-COM IK branch nearest ``reference`` (reference as seed first)."""
+        sols = self._solve(self._step_com, target, [np.atleast_1d(attitude), _as3(com)],
+                           np.atleast_2d(reference), 20)
+        if sols:
+            return sols[0]
+        sols = self.ik_fixed_com(target, attitude, com, reference)
+        return sols[0] if sols else None
+
+
+def _as3(com: np.ndarray) -> np.ndarray:
+    c = np.zeros(3)
+    com = np.asarray(com, float).ravel()
+    c[:len(com)] = com
+    return c
+
+
+def _wrap(theta: np.ndarray) -> np.ndarray:
+    return (np.asarray(theta) + np.pi) % (2 * np.pi) - np.pi
+
+
+def _sort(sols: list[IKSolution], reference: np.ndarray | None) -> list[IKSolution]:
+    if reference is None:
+        return sols
+    ref = np.asarray(reference, float)
+    return sorted(sols, key=lambda s: float(np.linalg.norm(s.theta - ref)))
+
+
+def reachable_predicate(dynamics: FreeFloatingDynamics, q0: np.ndarray, margin: float = 0.0,
+                        kinematics: ArmKinematics | None = None
+                        ) -> Callable[[np.ndarray], np.ndarray]:
+    """Build ``reachable(points) -> bool array``: whether world points [m] ((3,) or (k, 2|3)) can be
+    reached inside the joint limits with the system COM of configuration ``q0`` and the base
+    attitude of ``q0`` (free floating, zero momentum).  With ``margin`` > 0 [m] the points displaced
+    by +-margin along each world axis must be reachable too (a margin inside the workspace)."""
+    kin = kinematics or ArmKinematics(dynamics)
+    q0 = np.asarray(q0, float).ravel()
+    com = np.asarray(dynamics.f_com(q0)).ravel()
+    nbq = dynamics.model.base_nq
+    att = q0[2] if dynamics.model.planar else q0[3:7]
+    theta0 = q0[nbq:]
+    offsets = [np.zeros(kin.dim)]
+    if margin > 0:
+        for i in range(kin.dim):
+            for s in (-1, 1):
+                o = np.zeros(kin.dim)
+                o[i] = s * margin
+                offsets.append(o)
+
+    def reachable(points: np.ndarray) -> np.ndarray:
+        pts = np.atleast_2d(np.asarray(points, float))
+        out = np.zeros(len(pts), bool)
+        for j, p in enumerate(pts):
+            out[j] = all(kin.nearest_fixed_com(p[:kin.dim] + o, att, com, theta0) is not None
+                         for o in offsets)
+        return out if np.ndim(points) > 1 else out[:1]
+
+    return reachable

@@ -1,0 +1,383 @@
+"""Minimum-reaction-torque optimal control of the free-floating arm (Sec. 4-5.2, Eq. 10-17).
+
+Problem (Eq. 14, Sec. 5.2): over the fixed horizon [t0, t_f] minimise J = int tau_r^T tau_r dt, the
+moment the arm applies to the base about the base COM (Eq. 13), subject to the free-floating
+dynamics (Eq. 10), joint-angle and torque boxes, theta(t0) = theta_0 (from IK of r_e0 at the base
+pose at t0), zero joint rates at both ends and the end-effector position r_e(t_f) = r_ef.
+
+Transcription (see /work/shared/notes/planning-speed.md):
+
+* The base attitude stays a coordinate: the final boundary is an end-effector *position*, and the
+  base attitude at t_f is path dependent (non-holonomic), so it must be part of the state.
+* The base translation is eliminated exactly with the fixed system COM: the translational block of
+  M is M_tot * I, so with zero linear momentum v_t = -M_tr v_r / M_tot and
+  M~ = M_rr - M_rt M_tr / M_tot, c~ = c_r - M_rt c_t / M_tot (derived from
+  ``FreeFloatingDynamics.mass_matrix_expr`` / ``bias_expr`` by substitution, no new equations;
+  ``bias_expr`` keeps the dH/dt dtheta term that Eq. 5 drops).  Eq. 11 writes the state as
+  [theta; tau]; it is [theta; dtheta] (misprint).
+* Per collocation knot (interval ends and midpoints) the variables are yaw, theta (collocated
+  states), joint rates (collocated), base rate w and all accelerations (algebraic), and tau.
+  Algebraic constraints: zero angular momentum L(q, v) = 0 and the implicit dynamics
+  M~ [dw; ddtheta] + c~ = [0; tau].  States: separated Hermite-Simpson.
+* Planar: tau_r about the base COM equals I0 * (base angular acceleration) (the base is a rigid body
+  on which only the arm acts; checked against ``reaction_wrench_expr`` in the tests), so the cost
+  is a linear function of a decision variable squared, integrated with Simpson's rule.
+* Torques are declared piecewise linear between the knots (``tau_interpolation = "linear"``).
+
+The boundary data, the initial base pose and the horizon are NLP *parameters*: one solver object
+is built per (model, intervals) and reused for every boundary sample (warm started).
+The spatial (free root joint) case is refused with NotImplementedError.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from .config import Scenario
+from .dynamics import FreeFloatingDynamics
+from .kinematics import ArmKinematics
+
+
+@dataclass(frozen=True)
+class OCPSettings:
+    """Transcription and solver settings (planner.* in the scenario)."""
+
+    intervals: int = 40
+    tolerance: float = 1e-8
+    max_iterations: int = 300
+    print_level: int = 0
+    linear_solver: str = "mumps"
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario) -> OCPSettings:
+        return cls(intervals=int(scenario["planner.intervals"]),
+                   tolerance=float(scenario["planner.tolerance"]),
+                   max_iterations=int(scenario["planner.max_iterations"]))
+
+
+@dataclass
+class OCPResult:
+    """One OCP solution on the knot grid t (2N+1 knots: interval ends and midpoints), s from t0.
+
+    ``q`` rows [x, y, yaw, theta...] (world, base_link origin = base COM), ``v`` rows
+    [vx, vy, wz, dtheta...], ``dv`` rows (accelerations), ``tau`` [N m] at the knots (linear in
+    between), ``tau_r`` reaction torque on the base about its COM [N m].  ``status`` is "ok" or a
+    failure kind ("out_of_reach", "infeasible", "failed"), with ``reason`` in words."""
+
+    status: str
+    reason: str = ""
+    t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    q: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    v: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    dv: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    tau: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    tau_r: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    cost: float = math.inf
+    iterations: int = 0
+    solve_time: float = 0.0
+    branch: int = -1
+    ipopt_status: str = ""
+    w: np.ndarray | None = None  # primal/dual of the NLP, for warm starts
+    lam_x: np.ndarray | None = None
+    lam_g: np.ndarray | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    @property
+    def theta(self) -> np.ndarray:
+        return self.q[:, 3:]
+
+    @property
+    def theta_dot(self) -> np.ndarray:
+        return self.v[:, 3:]
+
+    @property
+    def theta_ddot(self) -> np.ndarray:
+        return self.dv[:, 3:]
+
+
+class CaptureOCP:
+    """Parametric minimum-reaction-torque OCP (planar root joint), one IPOPT solver reused."""
+
+    def __init__(self, dynamics: FreeFloatingDynamics, settings: OCPSettings | None = None,
+                 kinematics: ArmKinematics | None = None) -> None:
+        if not dynamics.model.planar:
+            raise NotImplementedError(
+                "CaptureOCP: only the planar root joint (the paper's example) is implemented; the "
+                "spatial case needs a quaternion attitude state and 3-D angular momentum constraints")
+        self.dyn = dynamics
+        self.settings = settings or OCPSettings()
+        self.kin = kinematics or ArmKinematics(dynamics)
+        m = dynamics.model
+        self.n = dynamics.n
+        self.N = self.settings.intervals
+        self.K = 2 * self.N + 1
+        self.lower, self.upper, self.effort = m.lower, m.upper, m.effort
+        self.I0 = float(m.bodies[0].inertial.inertia[2, 2])
+        self._build_reduced()
+        self._build_nlp()
+        self._solvers: dict[bool, Any] = {}
+
+    # ------------------------------------------------------------------ reduced model
+    def _build_reduced(self) -> None:
+        """M~, c~, L and the fixed-COM end-effector map from the symbolic model by substitution."""
+        d, n = self.dyn, self.n
+        Mtot = d.model.total_mass
+        Mnum = np.asarray(d.f_mass_matrix(np.r_[0.3, -0.2, 0.4, np.linspace(0.1, 0.5, n)]))
+        if not np.allclose(Mnum[:2, :2], Mtot * np.eye(2), rtol=1e-12, atol=1e-9):
+            raise RuntimeError("translational mass block is not M_tot * I: base_link origin must be "
+                               "the frame the base translation is expressed in")
+        yaw = ca.SX.sym("yaw")
+        th = ca.SX.sym("theta", n)
+        w = ca.SX.sym("w")
+        dth = ca.SX.sym("dtheta", n)
+        acc = ca.SX.sym("acc", n + 1)  # [dw; ddtheta]
+        vr = ca.vertcat(w, dth)
+        q_sub = ca.vertcat(0, 0, yaw, th)  # M, c do not depend on the base translation
+        M = ca.substitute(d.mass_matrix_expr, d.q, q_sub)
+        Mtr, Mrr = M[:2, 2:], M[2:, 2:]
+        vt = -(Mtr @ vr) / Mtot  # zero linear momentum
+        v_sub = ca.vertcat(vt, vr)
+        c = ca.substitute(ca.substitute(d.bias_expr, d.q, q_sub), d.v, v_sub)
+        Mred = Mrr - Mtr.T @ Mtr / Mtot
+        cred = c[2:] - Mtr.T @ c[:2] / Mtot
+        # angular momentum about the world origin equals that about any point when P = 0
+        L = ca.substitute(ca.substitute(d.momentum_expr[2], d.q, q_sub), d.v, v_sub)
+        self.f_dyn = ca.Function("reduced_dynamics", [yaw, th, w, dth, acc],
+                                 [Mred @ acc + cred], ["yaw", "theta", "w", "dtheta", "acc"], ["Q"])
+        self.f_L = ca.Function("angular_momentum", [yaw, th, w, dth], [L])
+        self.f_vt = ca.Function("base_translation_velocity", [yaw, th, w, dth], [vt])
+        # base rate from zero angular momentum (linear in w): w = -L(w=0) / dL/dw
+        Lw = ca.jacobian(L, w)
+        self.f_w = ca.Function("base_rate", [yaw, th, dth],
+                               [ca.substitute(-L / Lw, w, 0)])
+
+    # ------------------------------------------------------------------ NLP
+    def _build_nlp(self) -> None:
+        n, N, K = self.n, self.N, self.K
+        nz = 4 * n + 3  # per knot: yaw, theta, w, dtheta, alpha, ddtheta, tau
+        self.nz = nz
+        Z = ca.SX.sym("Z", nz, K)
+        yaw, th = Z[0, :], Z[1:1 + n, :]
+        w, dth = Z[1 + n, :], Z[2 + n:2 + 2 * n, :]
+        alpha, ddth = Z[2 + 2 * n, :], Z[3 + 2 * n:3 + 3 * n, :]
+        tau = Z[3 + 3 * n:, :]
+        # parameters: theta0, dtheta0, base pose at t0 [x, y, yaw], r_ef [x, y], horizon T
+        P = ca.SX.sym("P", 2 * n + 6)
+        th0, dth0 = P[0:n], P[n:2 * n]
+        pose0, ref, T = P[2 * n:2 * n + 3], P[2 * n + 3:2 * n + 5], P[2 * n + 5]
+        self.np_ = P.shape[0]
+        h = T / N
+        rc = self.dyn.f_com(ca.vertcat(pose0, th0))
+
+        g: list[ca.SX] = []
+        # path: algebraic constraints at every knot (mapped for compact expression graphs)
+        fdyn = self.f_dyn.map(K)
+        fL = self.f_L.map(K)
+        acc = ca.vertcat(alpha, ddth)
+        Q = fdyn(yaw, th, w, dth, acc)
+        g.append(ca.vec(Q - ca.vertcat(ca.SX.zeros(1, K), tau)))
+        g.append(ca.vec(fL(yaw, th, w, dth)))
+        # separated Hermite-Simpson for the collocated states y with derivatives yd
+        ys = ca.vertcat(yaw, th, dth)
+        yds = ca.vertcat(w, dth, ddth)
+        i0, im, i1 = np.arange(0, K - 1, 2), np.arange(1, K, 2), np.arange(2, K, 2)
+        y0, ym, y1 = ys[:, i0], ys[:, im], ys[:, i1]
+        f0, fm, f1 = yds[:, i0], yds[:, im], yds[:, i1]
+        g.append(ca.vec(ym - (y0 + y1) / 2 - h / 8 * (f0 - f1)))
+        g.append(ca.vec(y1 - y0 - h / 6 * (f0 + 4 * fm + f1)))
+        # torques piecewise linear (the interpolation the plan declares): midpoint = mean of ends
+        g.append(ca.vec(tau[:, im] - (tau[:, i0] + tau[:, i1]) / 2))
+        # boundaries: theta(t0), dtheta(t0), yaw(t0); dtheta(tf) = 0; r_e(tf) = r_ef
+        g.append(th[:, 0] - th0)
+        g.append(dth[:, 0] - dth0)
+        g.append(yaw[0] - pose0[2])
+        g.append(dth[:, -1])
+        r_f = self.kin.f_ee_fixed_com(th[:, -1], yaw[-1], rc)
+        g.append(r_f - ref)
+        G = ca.vertcat(*g)
+        # cost: Simpson's rule of (I0 * alpha)^2  (tau_r about the base COM, planar, Eq. 13-14)
+        tr2 = (self.I0 * alpha) ** 2
+        J = ca.sum2(h / 6 * (tr2[:, i0] + 4 * tr2[:, im] + tr2[:, i1]))
+        self.nlp = {"x": ca.vec(Z), "p": P, "f": J, "g": G}
+        self.ng = G.shape[0]
+        self.n_bnd_f = 2 * n + 1 + 1  # not used; documentation of the layout
+        # variable bounds
+        lb = -np.inf * np.ones((nz, K))
+        ub = np.inf * np.ones((nz, K))
+        lb[1:1 + n, :] = self.lower[:, None]
+        ub[1:1 + n, :] = self.upper[:, None]
+        lb[3 + 3 * n:, :] = -self.effort[:, None]
+        ub[3 + 3 * n:, :] = self.effort[:, None]
+        self.lbx = lb.T.ravel()  # ca.vec is column major: knot-major layout
+        self.ubx = ub.T.ravel()
+        self.f_tau_r = lambda a: self.I0 * a
+
+    def _solver(self, warm: bool) -> Any:
+        if warm in self._solvers:
+            return self._solvers[warm]
+        s = self.settings
+        ipopt: dict[str, Any] = {
+            "tol": s.tolerance, "max_iter": s.max_iterations, "print_level": s.print_level,
+            "linear_solver": s.linear_solver, "hessian_approximation": "exact",
+            "mumps_pivot_order": 6, "mumps_permuting_scaling": 0, "mumps_scaling": 0,
+            "acceptable_tol": max(1e-6, 100 * s.tolerance), "acceptable_iter": 5,
+            "sb": "yes",
+        }
+        if warm:
+            ipopt.update({"warm_start_init_point": "yes", "warm_start_bound_push": 1e-3,
+                          "warm_start_mult_bound_push": 1e-3, "warm_start_slack_bound_push": 1e-3,
+                          "mu_init": 1e-5})
+        opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False}
+        solver = ca.nlpsol("capture_ocp", "ipopt", self.nlp, opts)
+        self._solvers[warm] = solver
+        return solver
+
+    # ------------------------------------------------------------------ guesses
+    def initial_guess(self, theta0: np.ndarray, theta_f: np.ndarray, horizon: float,
+                      yaw0: float = 0.0) -> np.ndarray:
+        """Smooth rest-to-rest guess: quintic blend of theta from theta0 to theta_f, yaw constant,
+        base rate from zero momentum, torques by the reduced dynamics."""
+        n, K = self.n, self.K
+        s = np.linspace(0, 1, K)
+        b = 10 * s**3 - 15 * s**4 + 6 * s**5
+        db = (30 * s**2 - 60 * s**3 + 30 * s**4) / horizon
+        ddb = (60 * s - 180 * s**2 + 120 * s**3) / horizon**2
+        dthf = np.asarray(theta_f) - np.asarray(theta0)
+        Z = np.zeros((self.nz, K))
+        for k in range(K):
+            th = theta0 + b[k] * dthf
+            dth = db[k] * dthf
+            ddth = ddb[k] * dthf
+            w = float(self.f_w(yaw0, th, dth))
+            Q = np.asarray(self.f_dyn(yaw0, th, w, dth, np.r_[0.0, ddth])).ravel()
+            Z[:, k] = np.r_[yaw0, th, w, dth, 0.0, ddth, np.clip(Q[1:], -self.effort, self.effort)]
+        return Z.T.ravel()
+
+    # ------------------------------------------------------------------ solve
+    def parameters(self, theta0: np.ndarray, r_ef: np.ndarray, horizon: float,
+                   base_pose0: np.ndarray | None = None,
+                   dtheta0: np.ndarray | None = None) -> np.ndarray:
+        pose0 = np.zeros(3) if base_pose0 is None or len(base_pose0) == 0 else np.asarray(base_pose0)
+        dth0 = np.zeros(self.n) if dtheta0 is None else np.asarray(dtheta0, float)
+        return np.r_[np.asarray(theta0, float), dth0, pose0, np.asarray(r_ef, float)[:2], horizon]
+
+    def solve(self, theta0: np.ndarray, r_ef: np.ndarray, horizon: float,
+              base_pose0: np.ndarray | None = None, dtheta0: np.ndarray | None = None,
+              guess: OCPResult | np.ndarray | None = None, theta_f_guess: np.ndarray | None = None,
+              check_reach: bool = True) -> OCPResult:
+        """Solve once from one initial guess: a previous ``OCPResult`` (warm start, primal and dual),
+        a primal vector, or a blend towards ``theta_f_guess`` (cold start)."""
+        t_start = time.perf_counter()
+        p = self.parameters(theta0, r_ef, horizon, base_pose0, dtheta0)
+        theta0 = p[:self.n]
+        if not horizon > 0:
+            return OCPResult("infeasible", f"horizon t_f - t0 = {horizon} s is not positive")
+        if np.any(theta0 < self.lower - 1e-9) or np.any(theta0 > self.upper + 1e-9):
+            return OCPResult("infeasible", f"initial joint angles {theta0} outside the joint limits")
+        if check_reach or theta_f_guess is None and not isinstance(guess, OCPResult):
+            com = np.asarray(self.dyn.f_com(np.r_[p[2 * self.n:2 * self.n + 3], theta0])).ravel()
+            ref = guess.theta[-1] if isinstance(guess, OCPResult) and guess.ok else theta_f_guess
+            ik = self.kin.nearest_fixed_com(r_ef, p[2 * self.n + 2], com,
+                                            ref if ref is not None else theta0)
+            if ik is None:
+                return OCPResult("out_of_reach", f"grasp point {np.asarray(r_ef)[:2]} m is outside "
+                                 "the reach of the arm (no IK solution inside the joint limits with "
+                                 "the system COM fixed)", solve_time=time.perf_counter() - t_start)
+            if theta_f_guess is None:
+                theta_f_guess = ik.theta
+        args: dict[str, Any] = {"p": p, "lbx": self.lbx, "ubx": self.ubx, "lbg": 0, "ubg": 0}
+        warm = isinstance(guess, OCPResult) and guess.w is not None
+        if warm:
+            args.update(x0=guess.w, lam_x0=guess.lam_x, lam_g0=guess.lam_g)
+        elif isinstance(guess, np.ndarray):
+            args["x0"] = guess
+        else:
+            args["x0"] = self.initial_guess(theta0, theta_f_guess, horizon, p[2 * self.n + 2])
+        solver = self._solver(warm)
+        sol = solver(**args)
+        stats = solver.stats()
+        res = self._result(sol, stats, p, horizon)
+        res.solve_time = time.perf_counter() - t_start
+        return res
+
+    def _result(self, sol: dict, stats: dict, p: np.ndarray, horizon: float) -> OCPResult:
+        n, K = self.n, self.K
+        wv = np.asarray(sol["x"]).ravel()
+        Z = wv.reshape(K, self.nz).T
+        yaw, th, w = Z[0], Z[1:1 + n], Z[1 + n]
+        dth, alpha, ddth, tau = Z[2 + n:2 + 2 * n], Z[2 + 2 * n], Z[3 + 2 * n:3 + 3 * n], Z[3 + 3 * n:]
+        rc = np.asarray(self.dyn.f_com(np.r_[p[2 * n:2 * n + 3], p[:n]])).ravel()
+        g_com = np.asarray(self.kin.dyn.f_com.map(K)(np.vstack([np.zeros((2, K)), yaw, th]))).T
+        base_xy = rc[None, :2] - g_com[:, :2]
+        vt = np.asarray(self.f_vt.map(K)(yaw, th, w, dth)).T
+        # base translational acceleration: d/dt of vt is not needed by the plan; keep zeros-free
+        # by differentiating the collocation cubic is avoided: report it from the full model
+        q = np.column_stack([base_xy, yaw, th.T])
+        v = np.column_stack([vt, w, dth.T])
+        dv = np.column_stack([np.zeros((K, 2)), alpha, ddth.T])
+        t = np.linspace(0.0, horizon, K)
+        g = np.asarray(sol["g"]).ravel()
+        viol = float(np.max(np.abs(g))) if g.size else 0.0
+        bound_viol = float(max(np.max(self.lbx - wv), np.max(wv - self.ubx), 0.0))
+        status_txt = str(stats.get("return_status", ""))
+        iters = int(stats.get("iter_count", 0))
+        good = status_txt in ("Solve_Succeeded", "Solved_To_Acceptable_Level") and viol < 1e-6 \
+            and bound_viol < 1e-7
+        if good:
+            status, reason = "ok", ""
+        elif status_txt in ("Infeasible_Problem_Detected", "Restoration_Failed",
+                            "Local_Infeasibility") or viol > 1e-4:
+            status = "infeasible"
+            reason = (f"no trajectory satisfies the constraints (IPOPT: {status_txt}, max constraint "
+                      f"violation {viol:.2e}); the grasp point may be unreachable in t_f - t0 = "
+                      f"{horizon:.3f} s under the torque limits {self.effort.tolist()} N m")
+        else:
+            status = "failed"
+            reason = f"IPOPT did not converge: {status_txt} after {iters} iterations " \
+                     f"(max constraint violation {viol:.2e})"
+        return OCPResult(status=status, reason=reason, t=t, q=q, v=v, dv=dv, tau=tau.T,
+                         tau_r=self.I0 * alpha, cost=float(sol["f"]), iterations=iters,
+                         ipopt_status=status_txt, w=wv, lam_x=np.asarray(sol["lam_x"]).ravel(),
+                         lam_g=np.asarray(sol["lam_g"]).ravel())
+
+    def solve_branches(self, theta0: np.ndarray, r_ef: np.ndarray, horizon: float,
+                       base_pose0: np.ndarray | None = None,
+                       dtheta0: np.ndarray | None = None) -> tuple[OCPResult, list[OCPResult]]:
+        """Nominal solve: one cold start per IK branch of the final pose (IK at the predicted base
+        pose: attitude of t0, system COM fixed); keeps the feasible solution of least cost.
+        Returns (best, all results)."""
+        t_start = time.perf_counter()
+        p = self.parameters(theta0, r_ef, horizon, base_pose0, dtheta0)
+        com = np.asarray(self.dyn.f_com(np.r_[p[2 * self.n:2 * self.n + 3], p[:self.n]])).ravel()
+        branches = self.kin.ik_fixed_com(r_ef, p[2 * self.n + 2], com, reference=p[:self.n])
+        if not branches:
+            return OCPResult("out_of_reach", f"grasp point {np.asarray(r_ef)[:2]} m is outside the "
+                             "reach of the arm (no IK solution inside the joint limits with the "
+                             "system COM fixed)", solve_time=time.perf_counter() - t_start), []
+        results = []
+        for i, br in enumerate(branches):
+            r = self.solve(theta0, r_ef, horizon, base_pose0, dtheta0, theta_f_guess=br.theta,
+                           check_reach=False)
+            r.branch = i
+            results.append(r)
+        ok = [r for r in results if r.ok]
+        total = time.perf_counter() - t_start
+        if ok:
+            best = min(ok, key=lambda r: r.cost)
+            return replace(best, solve_time=total), results
+        worst = results[0]
+        reasons = "; ".join(f"branch {r.branch}: {r.reason}" for r in results)
+        return replace(worst, reason=reasons, solve_time=total), results
+
+
+def ocp_from_scenario(scenario: Scenario, dynamics: FreeFloatingDynamics) -> CaptureOCP:
+    return CaptureOCP(dynamics, OCPSettings.from_scenario(scenario))
