@@ -23,7 +23,6 @@ setup(
     description="Optimal capture of a tumbling object with a free-floating space manipulator "
     "(Flores-Abad et al. 2016) as a ROS 2 node suite.",
     license="Apache-2.0",
-    tests_require=["pytest"],
     entry_points={
         "console_scripts": [
             # ROS 2 nodes (ros2 run capture_planner <node>)
