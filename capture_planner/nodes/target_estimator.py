@@ -1,0 +1,196 @@
+"""target_estimator: noisy target pose measurements -> estimated rigid-body state of the target.
+
+Subscribes ``/target/measurement`` (geometry_msgs/PoseWithCovarianceStamped, pose of the target
+body frame in ``world``: m, quaternion; covariance m^2, rad^2 about the world axes), runs the
+multiplicative EKF of :mod:`capture_planner.core.estimator` (Eq. 7 process model) and publishes
+``/target/state`` (nav_msgs/Odometry, REP 105: ``header.frame_id = world``, ``child_frame_id =
+target``; the pose and its covariance in world, the twist in the target body frame: linear velocity
+``R^T v`` [m/s], angular velocity = the body rate of Eq. 7 [rad/s], with 6x6 covariances), stamped
+with the measurement time.
+
+``/diagnostics`` (status ``target_estimator``): OK when converged, WARN while converging (with the
+position and angular-velocity std) or after an outlier, ERROR on bad input (NaN/inf, zero or
+non-unit quaternion, wrong frame, time going backwards, stale data) naming the reason.  Bad input
+never stops the node and never produces a NaN output.  Sim time (``use_sim_time``) is honoured:
+"stale" compares the stamp with the node clock.
+
+Node-local parameters (not yet in the scenario schema):
+``estimator.converged_angular_velocity_std`` [rad/s] (default 0.01),
+``estimator.stale_timeout`` [s] (default 2.0; a measurement older than this against the node
+clock is rejected), ``diagnostics_period`` [s] (default 0.5; at most one routine status per period,
+changes of level and errors are published immediately).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+
+from capture_msgs_py import TOPICS, diagnostics, odometry_to_msg, pose_with_covariance_from_msg
+from capture_msgs_py.frames import TARGET, WORLD
+from capture_msgs_py.topics import TARGET_MEASUREMENT, TARGET_STATE
+from capture_planner.core import estimator as ekf
+from capture_planner.core.target import TargetProperties, TargetValidationError, quat_to_rot
+from capture_planner.nodes.common import DiagnosticsPublisher, load_node_scenario, spin_node
+
+NODE_NAME = "target_estimator"
+
+
+def _declare(node: Node, name: str, default: Any, description: str) -> Any:
+    if not node.has_parameter(name):
+        node.declare_parameter(name, default, ParameterDescriptor(description=description))
+    return node.get_parameter(name).value
+
+
+class TargetEstimator(Node):
+    """ROS node wrapping :class:`capture_planner.core.estimator.TargetEstimator` (see module
+    docstring).  ``kwargs`` go to ``rclpy.node.Node`` (``context``, ``parameter_overrides``...)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        self.diag = DiagnosticsPublisher(self, NODE_NAME)
+        self.scenario = load_node_scenario(self, self.diag)
+        self.converged_w_std = float(_declare(
+            self, "estimator.converged_angular_velocity_std", 0.01,
+            "Angular velocity std counted as converged [rad/s]."))
+        self.stale_timeout = float(_declare(
+            self, "estimator.stale_timeout", 2.0,
+            "Reject measurements older than this against the node clock [s]."))
+        self.diagnostics_period = float(_declare(
+            self, "diagnostics_period", 0.5, "Routine /diagnostics period [s] (node clock)."))
+        self.filter: ekf.TargetEstimator | None = None
+        self.published = 0
+        self.processed = 0
+        self.last_result: ekf.UpdateResult | None = None
+        self._last_diag_time: float | None = None
+        self._last_level: int | None = None
+        spec = TOPICS[TARGET_STATE]
+        self.state_pub = self.create_publisher(spec.msg_type, spec.name, spec.qos)
+        if self.scenario is None:
+            return
+        try:
+            props = TargetProperties.from_scenario(self.scenario)
+            settings = ekf.EstimatorSettings.from_scenario(
+                self.scenario, converged_angular_velocity_std=self.converged_w_std)
+        except (TargetValidationError, ValueError) as exc:
+            self._report(diagnostics.ERROR, f"bad target parameters: {exc}", force=True)
+            return
+        self.filter = ekf.TargetEstimator(props, settings)
+        mspec = TOPICS[TARGET_MEASUREMENT]
+        self.create_subscription(mspec.msg_type, mspec.name, self._on_measurement, mspec.qos)
+        self._report(diagnostics.WARN, "waiting for measurements", force=True)
+
+    # ---------------------------------------------------------------------------------- input
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _on_measurement(self, msg: PoseWithCovarianceStamped) -> None:
+        """Validate, fuse and publish; never raises."""
+        self.processed += 1
+        try:
+            self._handle(msg)
+        except Exception as exc:  # keep running whatever arrives
+            self._report(diagnostics.ERROR, f"measurement handling failed: {exc}", force=True)
+
+    def _handle(self, msg: PoseWithCovarianceStamped) -> None:
+        assert self.filter is not None
+        if msg.header.frame_id not in (WORLD, ""):
+            self._report(diagnostics.ERROR, f"bad input: measurement frame '{msg.header.frame_id}' "
+                         f"is not '{WORLD}'", force=True, status="wrong_frame")
+            return
+        m = pose_with_covariance_from_msg(msg)
+        now = self._now()
+        if now > 0.0 and m.stamp < now - self.stale_timeout:
+            self._report(diagnostics.ERROR, f"bad input: stale measurement (stamp {m.stamp:.3f} s, "
+                         f"clock {now:.3f} s, timeout {self.stale_timeout:g} s)", force=True,
+                         status="stale")
+            return
+        res = self.filter.update(m.stamp, m.position, m.quaternion, m.covariance)
+        self.last_result = res
+        if res.status.bad_input:
+            self._report(diagnostics.ERROR, f"bad input: {res.status.value}: {res.reason}",
+                         force=True, status=res.status.value)
+            return
+        if res.status is ekf.UpdateStatus.OUTLIER:
+            self._report(diagnostics.WARN, f"measurement rejected as outlier: {res.reason}",
+                         force=True, status=res.status.value, mahalanobis=res.mahalanobis)
+            return
+        est = self.filter.estimate()
+        if est is None:
+            self._report(diagnostics.WARN, "initialising (first measurement stored)",
+                         status=res.status.value)
+            return
+        self._publish_state(est)
+        if est.converged:
+            self._report(diagnostics.OK, "converged", est=est, status=res.status.value)
+        else:
+            msg_text = ("re-initialised after consecutive outliers" if res.status is
+                        ekf.UpdateStatus.RESET else "converging")
+            self._report(diagnostics.WARN, msg_text, est=est, status=res.status.value,
+                         force=res.status is ekf.UpdateStatus.RESET)
+
+    # --------------------------------------------------------------------------------- output
+    def _publish_state(self, est: ekf.TargetEstimate) -> None:
+        s = est.state
+        r = quat_to_rot(s.orientation)
+        pose_cov = est.pose_covariance()
+        twist_cov = est.twist_covariance()
+        values = np.r_[s.position, s.orientation, s.velocity, s.angular_velocity,
+                       pose_cov.ravel(), twist_cov.ravel()]
+        if not np.all(np.isfinite(values)):
+            self._report(diagnostics.ERROR, "internal: non-finite estimate not published", force=True)
+            return
+        msg = odometry_to_msg(est.stamp, WORLD, TARGET, s.position, s.orientation, r.T @ s.velocity,
+                              s.angular_velocity, pose_cov, twist_cov)
+        self.state_pub.publish(msg)
+        self.published += 1
+
+    def _report(self, level: int, message: str, est: ekf.TargetEstimate | None = None,
+                force: bool = False, **values: Any) -> None:
+        """Publish a status: immediately if forced or the level changed, else rate-limited."""
+        now = self._now()
+        due = (force or level != self._last_level or self._last_diag_time is None
+               or now - self._last_diag_time >= self.diagnostics_period or now < self._last_diag_time)
+        if est is not None:
+            values.update(position_std=float(np.max(est.position_std)),
+                          velocity_std=float(np.max(est.velocity_std)),
+                          attitude_std=float(np.max(est.attitude_std)),
+                          angular_velocity_std=float(np.max(est.angular_velocity_std)),
+                          converged=est.converged, stamp=est.stamp)
+        if self.filter is not None:
+            values.update(accepted=self.filter.accepted_count, rejected=self.filter.rejected_count)
+        self.diag.set(level, message, **values)
+        if level == diagnostics.ERROR:
+            self.get_logger().warning(message, throttle_duration_sec=1.0)
+        if not due:
+            return
+        self._last_level = level
+        self._last_diag_time = now
+        publish_status(self, self.diag, level, message, values)
+
+
+def publish_status(node: Node, diag: DiagnosticsPublisher, level: int, message: str,
+                   values: dict[str, Any]) -> None:
+    """Publish one status on /diagnostics stamped with the node clock (non-finite floats are sent
+    as text).  Used instead of ``DiagnosticsPublisher.publish``, which passes the stamp in ns to
+    ``make_array`` (seconds expected): it overflows once the clock passes 2.1 s."""
+    clean = {k: (str(v) if isinstance(v, float) and not math.isfinite(v) else v)
+             for k, v in values.items()}
+    diag.level, diag.message, diag.values = level, message, dict(clean)
+    status = diagnostics.make_status(diag.name, level, message, clean)
+    stamp = node.get_clock().now().nanoseconds * 1e-9
+    diag.publisher.publish(diagnostics.make_array(stamp, [status]))
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point: ``ros2 run capture_planner target_estimator``."""
+    spin_node(TargetEstimator, args)
+
+
+if __name__ == "__main__":
+    main()
