@@ -34,7 +34,7 @@ class FastFunction:
 
     def __call__(self, *args: np.ndarray | float) -> tuple[np.ndarray, ...]:
         for dst, a in zip(self._args, args, strict=True):
-            dst[:] = np.ravel(a) if np.ndim(a) else a
+            dst[:] = np.ravel(a, order="F") if np.ndim(a) else a
         self._trigger()
         out = []
         for r, (rows, cols) in zip(self._res, self._shapes, strict=True):
