@@ -54,7 +54,7 @@
     sim:
       rate: 200.0
       real_time_factor: 20.0
-      observation_time: 3.0
+      observation_time: 20.0     # the estimator observes the target for 20 s before t0 (1 s wall at 20x)
       sensor_noise: 0.02
       kp: [40.0, 40.0]
       kd: [12.0, 12.0]

@@ -164,17 +164,26 @@ class CaptureWorld:
 
     # -- commands -----------------------------------------------------------------------------
     def command(self, trajectory: JointTrajectoryCommand) -> None:
-        """Accept a trajectory to track (TrajectoryError if unusable or already ended)."""
+        """Accept a trajectory to track (TrajectoryError if unusable or already ended).
+
+        A single-point trajectory is a hold command (the ros2_control convention): the arm holds
+        that position from now on and any trajectory in progress is cancelled."""
         m = self.model
+        if len(trajectory.times) == 1:
+            p = np.asarray(trajectory.positions, float).reshape(-1)
+            if p.shape != (self.dyn.n,) or not np.all(np.isfinite(p)):
+                raise TrajectoryError("hold point must have one finite position per joint")
+            if np.any(p < m.lower - 1e-6) or np.any(p > m.upper + 1e-6):
+                raise TrajectoryError("hold point positions outside the joint limits")
+            self.hold_position = p.copy()
+            self.trajectory = None
+            return
         trajectory.validate(self.dyn.n, m.lower, m.upper, m.effort)
         if trajectory.end <= self.t:
             raise TrajectoryError(f"trajectory ends at {trajectory.end:.3f} s, before now "
                                   f"({self.t:.3f} s)")
         if self.outcome is not None:
             raise TrajectoryError("capture already happened; trajectory ignored")
-        if self.trajectory is not None and self.t >= self.trajectory.start:
-            # Switching mid-course: keep continuity by holding the new plan's start if in future.
-            pass
         self.trajectory = trajectory
 
     # -- state accessors ------------------------------------------------------------------------

@@ -1,0 +1,247 @@
+"""planner: the minimum-reaction-torque capture trajectory (paper Sec. 4-5) as a ROS 2 node.
+
+Inputs: ``/capture/prediction`` (header.stamp = t_f, pose = grasp point), ``/joint_states`` and
+``/base/odom`` (the robot's state for the initial boundary).  Output: ``/planner/trajectory``
+(``header.stamp`` = start time t0; points with time_from_start, positions, velocities,
+accelerations and efforts = the planned torques tau*).
+
+The solve runs on a worker thread so the node stays responsive.  Latency is accounted for: the
+plan starts at ``max(t0, now + latency)`` in sim time, where t0 = ``sim.observation_time`` is the
+paper's t0 and the latency allowance is the larger of ``planner.start_delay`` and 1.5x the last
+measured planning time (sim time); a plan that would be published after its own start is solved
+again with a later start.  The simulator holds the arm until the start.  Replans when the
+prediction moves by more than ``planner.replan_tolerance`` before the plan has started; once it
+has started the plan is committed.  When no feasible plan exists it publishes a one-point hold
+trajectory (the arm keeps its position) and an ERROR status with the reason.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from capture_msgs_py import (
+    TOPICS,
+    diagnostics,
+    joint_state_from_msg,
+    odometry_from_msg,
+    quaternion_to_yaw,
+    time_to_seconds,
+    trajectory_to_msg,
+)
+from capture_msgs_py.topics import BASE_ODOM, CAPTURE_PREDICTION, JOINT_STATES, PLANNER_TRAJECTORY
+from capture_planner.core.dynamics import dynamics_from_scenario
+from capture_planner.core.planning import CapturePlanner, PlanRequest, PlanResult
+from capture_planner.nodes.common import DiagnosticsPublisher, load_node_scenario, spin_node
+
+#: A prediction that moves its capture time by more than this counts as new [s].
+TF_TOLERANCE = 0.02
+#: Shortest approach the planner accepts [s].
+MIN_HORIZON = 0.5
+
+
+@dataclass
+class _Prediction:
+    t_f: float
+    grasp_position: np.ndarray
+
+
+class Planner(Node):
+    """The planner node (see module docstring)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("planner", **kwargs)
+        self.diag = DiagnosticsPublisher(self, "planner")
+        self.scenario = load_node_scenario(self, self.diag)
+        self._lock = threading.Lock()
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="planner-solve")
+        self._job: Future | None = None
+        self._pending: _Prediction | None = None
+        self._planned_for: _Prediction | None = None
+        self.published: list[Any] = []  # (start, end) of published plans, for tests
+        self.last_result: PlanResult | None = None
+        self._joints: tuple[float, np.ndarray, np.ndarray] | None = None
+        self._base_pose: np.ndarray | None = None
+        self._committed_start: float | None = None
+        self._latency = 0.0
+        self.planner: CapturePlanner | None = None
+        if self.scenario is None:
+            return
+        s = self.scenario
+        self.t0 = float(s["sim.observation_time"])
+        self.dyn = dynamics_from_scenario(s)
+        self.joint_names = self.dyn.model.joint_names
+        spec = TOPICS[PLANNER_TRAJECTORY]
+        self.pub = self.create_publisher(spec.msg_type, spec.name, spec.qos)
+        for topic, cb in ((CAPTURE_PREDICTION, self._on_prediction), (JOINT_STATES, self._on_joints),
+                          (BASE_ODOM, self._on_base)):
+            spec = TOPICS[topic]
+            self.create_subscription(spec.msg_type, spec.name, cb, spec.qos)
+        self.diag.publish(diagnostics.WARN, "building the optimal control problem")
+        # Build (and warm up) the solver off the executor so start-up stays responsive.
+        self._ready = self._pool.submit(self._build)
+
+    def _build(self) -> None:
+        assert self.scenario is not None
+        t = time.perf_counter()
+        self.planner = CapturePlanner(self.scenario, self.dyn)
+        self.diag.publish(diagnostics.OK, "ready, waiting for a capture prediction",
+                          build_time_s=time.perf_counter() - t)
+
+    def close(self) -> None:
+        if self.planner is not None:
+            self.planner.close()
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
+    # -- inputs ---------------------------------------------------------------------------------
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _on_joints(self, msg: JointState) -> None:
+        data = joint_state_from_msg(msg)
+        if data.positions is None or list(data.names) != list(self.joint_names):
+            self.diag.publish(diagnostics.ERROR, f"joint_states: expected joints {self.joint_names}")
+            return
+        pos = np.asarray(data.positions, float)
+        vel = np.zeros_like(pos) if data.velocities is None else np.asarray(data.velocities, float)
+        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
+            self.diag.publish(diagnostics.ERROR, "joint_states: NaN or inf ignored")
+            return
+        with self._lock:
+            if self._joints is not None and data.stamp < self._joints[0]:
+                self.diag.publish(diagnostics.ERROR, "joint_states: time went backwards; ignored")
+                return
+            self._joints = (data.stamp, pos, vel)
+
+    def _on_base(self, msg: Odometry) -> None:
+        od = odometry_from_msg(msg)
+        q = np.asarray(od.quaternion, float)
+        if not (np.all(np.isfinite(od.position)) and np.all(np.isfinite(q))) or \
+                abs(np.linalg.norm(q) - 1.0) > 1e-3:
+            self.diag.publish(diagnostics.ERROR, "base/odom: invalid pose ignored")
+            return
+        pose = np.r_[od.position[:2], quaternion_to_yaw(q)] if self.dyn.model.planar \
+            else np.r_[od.position, q]
+        with self._lock:
+            self._base_pose = pose
+
+    def _on_prediction(self, msg: Odometry) -> None:
+        t_f = time_to_seconds(msg.header.stamp)
+        p = msg.pose.pose.position
+        r = np.array([p.x, p.y, p.z])
+        if not (math.isfinite(t_f) and np.all(np.isfinite(r))):
+            self.diag.publish(diagnostics.ERROR, "capture prediction with NaN/inf ignored")
+            return
+        pred = _Prediction(t_f, r)
+        with self._lock:
+            if self._committed_start is not None and self._now() >= self._committed_start:
+                self.diag.publish(diagnostics.OK, "plan committed: prediction ignored",
+                                  prediction_t_f=t_f)
+                return
+            if self._planned_for is not None and not self._moved(self._planned_for, pred):
+                return
+            self._pending = pred
+            if self._job is None or self._job.done():
+                self._job = self._pool.submit(self._solve_loop)
+
+    def _moved(self, a: _Prediction, b: _Prediction) -> bool:
+        assert self.scenario is not None
+        return abs(a.t_f - b.t_f) > TF_TOLERANCE or float(np.linalg.norm(
+            a.grasp_position - b.grasp_position)) > self.scenario["planner.replan_tolerance"]
+
+    # -- planning (worker thread) ---------------------------------------------------------------
+    def _solve_loop(self) -> None:
+        self._ready.result()
+        while True:
+            with self._lock:
+                pred, self._pending = self._pending, None
+            if pred is None:
+                return
+            self._solve(pred)
+
+    def _solve(self, pred: _Prediction) -> None:
+        assert self.scenario is not None and self.planner is not None
+        s = self.scenario
+        for _attempt in range(3):
+            with self._lock:
+                joints, base = self._joints, self._base_pose
+            if joints is None:
+                self.diag.publish(diagnostics.WARN, "waiting for /joint_states before planning")
+                with self._lock:
+                    self._pending = self._pending or pred
+                return
+            now = self._now()
+            latency = max(s["planner.start_delay"], 1.5 * self._latency)
+            start = max(self.t0, now + latency)
+            horizon = pred.t_f - start
+            if horizon < MIN_HORIZON:
+                self._fail(f"capture time {pred.t_f:.3f} s leaves {horizon:.3f} s after the "
+                           f"earliest start {start:.3f} s (needs >= {MIN_HORIZON} s)", joints[1])
+                return
+            _, theta0, _ = joints
+            request = PlanRequest(theta0=theta0, grasp_position=pred.grasp_position,
+                                  horizon=horizon, base_pose0=base)
+            wall = time.perf_counter()
+            result = self.planner.plan(request)
+            wall = time.perf_counter() - wall
+            done = self._now()
+            self._latency = max(done - now, 0.0)
+            self.last_result = result
+            if not result.ok:
+                self._fail(result.reason, theta0, status=result.status, solve_time_s=wall)
+                return
+            if done >= start - 1e-3:
+                self.diag.publish(diagnostics.WARN, f"plan late by {done - start:.3f} s (sim); "
+                                  "replanning with a later start", latency=self._latency)
+                continue
+            self._publish_plan(start, result, pred, wall)
+            return
+        self._fail("planning repeatedly slower than the latency allowance", joints[1])
+
+    def _publish_plan(self, start: float, result: PlanResult, pred: _Prediction, wall: float) -> None:
+        m = self.dyn.model
+        tau = np.clip(result.tau, -m.effort, m.effort)
+        theta = np.clip(result.theta, m.lower, m.upper)
+        if not all(np.all(np.isfinite(a)) for a in (theta, result.theta_dot, result.theta_ddot, tau)):
+            self._fail("planner returned non-finite values", self._joints[1] if self._joints else None)
+            return
+        msg = trajectory_to_msg(self.joint_names, start, result.t, theta, result.theta_dot,
+                                result.theta_ddot, tau)
+        self.pub.publish(msg)
+        with self._lock:
+            self._planned_for = pred
+            self._committed_start = start
+            self.published.append((start, start + float(result.t[-1])))
+        self.diag.publish(diagnostics.OK, "trajectory published", start=start,
+                          t_f=start + float(result.t[-1]), cost=result.cost,
+                          max_base_attitude_change=result.max_base_attitude_change,
+                          solve_time_s=wall, samples=result.samples, sampler=result.sampler,
+                          latency_sim_s=self._latency)
+
+    def _fail(self, reason: str, theta: np.ndarray | None, **values: Any) -> None:
+        """No feasible plan: hold the arm where it is and report ERROR."""
+        if theta is not None:
+            hold = trajectory_to_msg(self.joint_names, self._now(), [0.0],
+                                     np.asarray(theta, float)[None, :],
+                                     np.zeros((1, len(theta))), np.zeros((1, len(theta))),
+                                     np.zeros((1, len(theta))))
+            self.pub.publish(hold)
+        self.get_logger().error(f"no feasible plan: {reason}")
+        self.diag.publish(diagnostics.ERROR, f"no feasible plan: {reason}", **values)
+
+
+def main(args: list[str] | None = None) -> None:
+    spin_node(Planner, args)
+
+
+if __name__ == "__main__":
+    main()
