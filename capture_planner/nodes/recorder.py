@@ -5,8 +5,10 @@ message is stored with ``log_time`` = received timestamp and ``publish_time`` = 
 (ns, system clock, as given by the RMW).  Callbacks only enqueue; a writer thread drains the
 queue into a :class:`~capture_planner.bag.BagWriter`, so the executor never blocks on I/O.
 
-Publishes its status on /diagnostics once per second (messages received/written per topic,
-queue depth).  Command line (console script ``recorder``)::
+Publishes its status on /diagnostics once per second (messages received/written and matched
+publishers per topic, e.g. ``received/joint_states``, ``publishers/joint_states``; queue depth).
+
+Command line (console script ``recorder``)::
 
     recorder --bag bags/run.mcap [--topics /joint_states /target/state ...]
              [--chunk-size BYTES] [--compression zstd|lz4|none] [--flush-interval S]
@@ -191,6 +193,10 @@ class Recorder(Node):
         """Messages written to the bag per topic."""
         return dict(self._written)
 
+    def matched_publishers(self) -> dict[str, int]:
+        """Publishers matched by each recording subscription."""
+        return {sub.topic_name: sub.get_publisher_count() for sub in self._subs}
+
     @property
     def queue_depth(self) -> int:
         """Messages received but not yet written."""
@@ -209,9 +215,11 @@ class Recorder(Node):
             level, message = diag.OK, "recording"
         values: dict[str, Any] = {"bag": str(self.bag_path), "messages_received": received,
                                   "messages_written": written, "queue_depth": depth}
-        for topic in self.topic_types:
-            values[f"received{topic}"] = self._received[topic]
-            values[f"written{topic}"] = self._written[topic]
+        for sub in self._subs:
+            topic = sub.topic_name
+            values[f"received{topic}"] = self._received.get(topic, 0)
+            values[f"written{topic}"] = self._written.get(topic, 0)
+            values[f"publishers{topic}"] = sub.get_publisher_count()
         return diag.make_status(f"{self.get_name()}: recorder", level, message, values,
                                 hardware_id=self.get_fully_qualified_name())
 
