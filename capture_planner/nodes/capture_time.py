@@ -1,0 +1,394 @@
+"""capture_time: optimal capture time t_f and grasp pose from the target estimate (Sec. 3, Eq. 8-9).
+
+Subscribes ``/target/state`` (nav_msgs/Odometry from target_estimator: pose in world, twist in the
+target body frame, REP 105), ``/joint_states`` and ``/base/odom`` (the servicer configuration
+q = [base pose, theta] for the system COM r_c = f_com(q); the scenario's initial state until they
+arrive) and ``/planner/trajectory`` (the committed plan; ``header.stamp`` is its start time).
+
+For each new converged estimate (pose covariance position std < ``estimator.converged_position_std``
+and twist covariance angular std < ``estimator.converged_angular_velocity_std``) it propagates the
+estimate to the reference time ``t_ref = max(stamp, t0)`` with ``t0 = sim.observation_time`` (the
+sim clock is 0 at the start of observation; the plan starts at the paper's t0) and runs
+:func:`capture_planner.core.capture.find_capture_time` on ``[t_ref + lead_time, t_ref + horizon]``.
+
+It publishes ``/capture/prediction`` (nav_msgs/Odometry, latched): ``header.stamp = t_f`` (absolute
+sim time), ``frame_id = world``, ``child_frame_id = grasp_point``; pose = grasp point position (Eq. 9,
+world, m) with the target attitude; twist in the child frame (REP 105): grasp point velocity
+rotated into the target axes [m/s] and the target body angular velocity [rad/s].  A prediction is
+published only when it changes meaningfully (t_f by more than ``capture.t_f_tolerance``, or the grasp
+point by more than ``planner.replan_tolerance``); the first valid one always.  Once the sim clock
+passes the start time of a received ``/planner/trajectory`` the choice is frozen: no new
+predictions, only an ERROR status if the estimate becomes inconsistent with the committed grasp
+point (more than ``capture.consistency_tolerance``).
+
+``/diagnostics`` (status ``capture_time``): t_f, beta, cos beta, status, feasibility, grasp point,
+runner-ups; WARN while the estimate has not converged or for degenerate motion (grasp point on the
+rotation axis / not rotating: the earliest reachable instant is published, finite), ERROR for an
+unreachable result (nothing published) or an invalid estimate.  Never publishes NaN.
+
+Reachability (node-local ``capture.reachability``): ``"check"`` (default) searches without the
+workspace predicate (fast: ~30 ms) and checks the chosen grasp point with
+:func:`capture_planner.core.kinematics.reachable_predicate`; if it is outside the workspace the
+search is redone with the predicate (slow: ~1 s); a point reachable only without
+``capture.reach_margin`` is kept with a WARN.  ``"search"`` always uses the predicate in the search;
+``"none"`` never checks.  The search runs on a worker thread on the latest estimate only (older
+pending estimates are dropped), so the executor never blocks.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+
+from capture_msgs_py import (
+    TOPICS,
+    diagnostics,
+    non_finite_fields,
+    odometry_from_msg,
+    odometry_to_msg,
+    quaternion_norm_ok,
+    time_to_seconds,
+)
+from capture_msgs_py.frames import GRASP_POINT, TARGET, WORLD
+from capture_msgs_py.topics import (
+    BASE_ODOM,
+    CAPTURE_PREDICTION,
+    JOINT_STATES,
+    PLANNER_TRAJECTORY,
+    TARGET_STATE,
+)
+from capture_planner.core.capture import (
+    CapturePrediction,
+    CaptureSettings,
+    CaptureStatus,
+    find_capture_time,
+)
+from capture_planner.core.target import (
+    TargetProperties,
+    TargetState,
+    TargetValidationError,
+    grasp_kinematics,
+    predict,
+    quat_to_rot,
+)
+from capture_planner.nodes.common import DiagnosticsPublisher, load_node_scenario, spin_node
+from capture_planner.nodes.target_estimator import publish_status
+
+NODE_NAME = "capture_time"
+
+
+def _declare(node: Node, name: str, default: Any, description: str) -> Any:
+    if not node.has_parameter(name):
+        node.declare_parameter(name, default, ParameterDescriptor(description=description))
+    return node.get_parameter(name).value
+
+
+@dataclass(frozen=True)
+class Published:
+    """The last published prediction: t_f [s], grasp point [m] (world)."""
+
+    t_f: float
+    grasp_position: np.ndarray
+    prediction: CapturePrediction
+
+
+class CaptureTime(Node):
+    """Capture-time prediction node (see module docstring).  ``kwargs`` go to ``Node``."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        self.diag = DiagnosticsPublisher(self, NODE_NAME)
+        self.scenario = load_node_scenario(self, self.diag)
+        self.reach_mode = str(_declare(self, "capture.reachability", "check",
+                                       "Workspace check: 'check', 'search' or 'none'."))
+        self.t_f_tolerance = float(_declare(self, "capture.t_f_tolerance", 0.02,
+                                            "Republish when t_f moves more than this [s]."))
+        self.consistency_tolerance = float(_declare(
+            self, "capture.consistency_tolerance", 0.05,
+            "After commit: ERROR if the estimate moves the committed grasp point this far [m]."))
+        self.converged_w_std = float(_declare(
+            self, "estimator.converged_angular_velocity_std", 0.01,
+            "Angular velocity std counted as converged [rad/s]."))
+        self.published: Published | None = None
+        self.publish_count = 0
+        self.processed = 0
+        self.last_level: int | None = None
+        self.last_message = ""
+        self.committed_start: float | None = None
+        self._lock = threading.Lock()
+        self._pending: Odometry | None = None
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._idle = threading.Event()
+        self._idle.set()
+        self._worker: threading.Thread | None = None
+        spec = TOPICS[CAPTURE_PREDICTION]
+        self.prediction_pub = self.create_publisher(spec.msg_type, spec.name, spec.qos)
+        if self.scenario is None:
+            return
+        s = self.scenario
+        try:
+            self.props = TargetProperties.from_scenario(s)
+            self.settings = CaptureSettings.from_scenario(s)
+            from capture_planner.core.dynamics import dynamics_from_scenario
+
+            self.dyn = dynamics_from_scenario(s)
+            x0 = self.dyn.state(np.asarray(s["initial.joint_positions"], float),
+                                base_pose=np.asarray(s["initial.base_pose"], float))
+        except (TargetValidationError, ValueError) as exc:
+            self._status(diagnostics.ERROR, f"bad parameters: {exc}")
+            self.scenario = None
+            return
+        self.t0_abs = float(s["sim.observation_time"])
+        self.converged_p_std = float(s["estimator.converged_position_std"])
+        self.replan_tolerance = float(s["planner.replan_tolerance"])
+        self.joint_names = list(self.dyn.model.joint_names)
+        self.q = np.asarray(x0[: self.dyn.nq], float).copy()
+        self._reach_cache: dict[tuple[float, tuple[float, ...]], Any] = {}
+        for topic, cb in ((TARGET_STATE, self._on_state), (JOINT_STATES, self._on_joints),
+                          (BASE_ODOM, self._on_base), (PLANNER_TRAJECTORY, self._on_trajectory)):
+            t = TOPICS[topic]
+            self.create_subscription(t.msg_type, t.name, cb, t.qos)
+        self._worker = threading.Thread(target=self._run, name="capture_time", daemon=True)
+        self._worker.start()
+        self._status(diagnostics.WARN, "waiting for a converged target estimate")
+
+    # ------------------------------------------------------------------------------- inputs
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _on_state(self, msg: Odometry) -> None:
+        with self._lock:
+            self._pending = msg
+            self._idle.clear()
+        self._wake.set()
+
+    def _on_joints(self, msg: JointState) -> None:
+        pos = dict(zip(msg.name, msg.position, strict=False))
+        if not all(n in pos for n in self.joint_names):
+            return
+        theta = np.array([pos[n] for n in self.joint_names], float)
+        if np.all(np.isfinite(theta)):
+            with self._lock:
+                self.q[self.dyn.model.base_nq:] = theta
+
+    def _on_base(self, msg: Odometry) -> None:
+        d = odometry_from_msg(msg)
+        if not (np.all(np.isfinite(d.position)) and quaternion_norm_ok(d.quaternion, 1e-3)):
+            return
+        qn = d.quaternion / np.linalg.norm(d.quaternion)
+        if self.dyn.model.planar:
+            x, y, z, w = qn
+            base = np.array([d.position[0], d.position[1],
+                             math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))])
+        else:
+            base = np.r_[d.position, qn]
+        with self._lock:
+            self.q[: self.dyn.model.base_nq] = base
+
+    def _on_trajectory(self, msg: JointTrajectory) -> None:
+        with self._lock:
+            self.committed_start = time_to_seconds(msg.header.stamp)
+
+    @property
+    def committed(self) -> bool:
+        """True once the sim clock has passed the start time of a received plan."""
+        return self.committed_start is not None and self._now() >= self.committed_start
+
+    def wait_idle(self, timeout_s: float) -> bool:
+        """Wait (bounded) until the worker has processed every received estimate (tests)."""
+        return self._idle.wait(timeout_s)
+
+    def system_com(self) -> np.ndarray:
+        """System COM r_c in world [m] of the latest robot configuration."""
+        with self._lock:
+            q = self.q.copy()
+        return np.asarray(self.dyn.f_com(q), float).ravel()
+
+    # ------------------------------------------------------------------------------- worker
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            with self._lock:
+                msg, self._pending = self._pending, None
+                if msg is None:
+                    self._idle.set()
+            if msg is None:
+                self._wake.wait(0.2)
+                self._wake.clear()
+                continue
+            try:
+                self._process(msg)
+            except Exception as exc:  # keep running whatever happens
+                self._status(diagnostics.ERROR, f"prediction failed: {exc}")
+            self.processed += 1
+
+    def close(self) -> None:
+        """Stop the worker thread (bounded)."""
+        self._stop.set()
+        self._wake.set()
+        if self._worker is not None:
+            self._worker.join(5.0)
+
+    def destroy_node(self) -> None:
+        self.close()
+        super().destroy_node()
+
+    def _estimate(self, msg: Odometry) -> tuple[float, TargetState, float, float]:
+        """Validate the estimate -> (stamp, state, position std, angular velocity std)."""
+        bad = non_finite_fields(msg)
+        if bad:
+            raise TargetValidationError(f"target state field {bad[0]} is not finite")
+        if msg.header.frame_id not in (WORLD, "") or msg.child_frame_id not in (TARGET, ""):
+            raise TargetValidationError(f"target state frames '{msg.header.frame_id}' -> "
+                                        f"'{msg.child_frame_id}' are not '{WORLD}' -> '{TARGET}'")
+        d = odometry_from_msg(msg)
+        if not quaternion_norm_ok(d.quaternion, 1e-3):
+            raise TargetValidationError(f"target orientation {d.quaternion.tolist()} is not a unit "
+                                        "quaternion")
+        q = d.quaternion / np.linalg.norm(d.quaternion)
+        state = TargetState(d.position, q, quat_to_rot(q) @ d.linear, d.angular)
+        p_std = math.sqrt(max(float(np.max(np.diag(d.pose_covariance)[:3])), 0.0))
+        w_std = math.sqrt(max(float(np.max(np.diag(d.twist_covariance)[3:])), 0.0))
+        return d.stamp, state, p_std, w_std
+
+    def _process(self, msg: Odometry) -> None:
+        try:
+            stamp, state, p_std, w_std = self._estimate(msg)
+        except TargetValidationError as exc:
+            self._status(diagnostics.ERROR, f"inconsistent target state: {exc}")
+            return
+        if self.committed and self.published is not None:
+            self._check_committed(stamp, state)
+            return
+        if not (p_std < self.converged_p_std and w_std < self.converged_w_std):
+            self._status(diagnostics.WARN, "waiting for the estimator to converge",
+                         position_std=p_std, angular_velocity_std=w_std)
+            return
+        t_ref = max(stamp, self.t0_abs)
+        state_ref = predict(state, self.props, t_ref - stamp) if t_ref > stamp else state
+        com = self.system_com()
+        pred = self._search(state_ref, com, t_ref)
+        note = ""
+        if pred.ok and self.reach_mode == "check":
+            pred, note = self._check_reach(pred, state_ref, com, t_ref)
+        self._handle_prediction(pred, note)
+
+    def _reachable(self, margin: float) -> Any:
+        from capture_planner.core.kinematics import reachable_predicate
+
+        with self._lock:
+            q = self.q.copy()
+        key = (margin, tuple(np.round(q, 4)))
+        if key not in self._reach_cache:
+            if len(self._reach_cache) > 8:
+                self._reach_cache.clear()
+            self._reach_cache[key] = reachable_predicate(self.dyn, q, margin)
+        return self._reach_cache[key]
+
+    def _search(self, state: TargetState, com: np.ndarray, t_ref: float,
+                with_reach: bool | None = None) -> CapturePrediction:
+        use = self.reach_mode == "search" if with_reach is None else with_reach
+        reach = self._reachable(self.settings.reach_margin) if use else None
+        return find_capture_time(state, self.props, self.settings, com, t_now=t_ref,
+                                 reachable=reach)
+
+    def _check_reach(self, pred: CapturePrediction, state: TargetState, com: np.ndarray,
+                     t_ref: float) -> tuple[CapturePrediction, str]:
+        point = np.asarray(pred.grasp_position, float).reshape(1, 3)
+        margin = self.settings.reach_margin
+        if bool(self._reachable(margin)(point)[0]):
+            return pred, ""
+        if bool(self._reachable(0.0)(point)[0]):
+            return pred, (f"grasp point within capture.reach_margin ({margin:g} m) of the workspace "
+                          "boundary")
+        return self._search(state, com, t_ref, with_reach=True), ("unconstrained optimum outside "
+                                                                  "the workspace: searched with it")
+
+    # ------------------------------------------------------------------------------- output
+    def _handle_prediction(self, pred: CapturePrediction, note: str) -> None:
+        values = self._values(pred)
+        finite = all(np.all(np.isfinite(np.asarray(a, float))) for a in (
+            pred.t_f, pred.cos_beta, pred.beta, pred.grasp_position, pred.grasp_velocity,
+            pred.target_orientation, pred.target_angular_velocity))
+        if pred.status is CaptureStatus.UNREACHABLE or not finite:
+            self._status(diagnostics.ERROR, f"no capture: {pred.reason}" if finite
+                         else "no capture: non-finite prediction", **values)
+            return
+        level = diagnostics.OK if pred.ok and not note else diagnostics.WARN
+        text = pred.reason + (f"; {note}" if note else "")
+        if self._changed(pred):
+            self._publish(pred)
+            text = "new prediction: " + text
+        self._status(level, text, **values)
+
+    def _changed(self, pred: CapturePrediction) -> bool:
+        last = self.published
+        if last is None:
+            return True
+        return (abs(pred.t_f - last.t_f) > self.t_f_tolerance
+                or float(np.linalg.norm(pred.grasp_position - last.grasp_position))
+                > self.replan_tolerance)
+
+    def _publish(self, pred: CapturePrediction) -> None:
+        rot = quat_to_rot(pred.target_orientation)
+        msg = odometry_to_msg(pred.t_f, WORLD, GRASP_POINT, pred.grasp_position,
+                              pred.target_orientation, rot.T @ pred.grasp_velocity,
+                              pred.target_angular_velocity)
+        self.prediction_pub.publish(msg)
+        self.published = Published(float(pred.t_f), np.asarray(pred.grasp_position, float).copy(),
+                                   pred)
+        self.publish_count += 1
+
+    def _check_committed(self, stamp: float, state: TargetState) -> None:
+        assert self.published is not None
+        t_f = self.published.t_f
+        try:
+            at_tf = predict(state, self.props, t_f - stamp)
+            r, _ = grasp_kinematics(at_tf.position, at_tf.orientation, at_tf.velocity,
+                                    at_tf.angular_velocity, self.props.grasp_point)
+            dev = float(np.linalg.norm(np.asarray(r) - self.published.grasp_position))
+        except TargetValidationError as exc:
+            self._status(diagnostics.ERROR, f"committed: inconsistent target state: {exc}")
+            return
+        values = {**self._values(self.published.prediction), "committed": True,
+                  "grasp_deviation": dev}
+        if not math.isfinite(dev) or dev > self.consistency_tolerance:
+            self._status(diagnostics.ERROR, f"committed plan inconsistent with the target estimate: "
+                         f"grasp point at t_f moved {dev:.3f} m (> {self.consistency_tolerance:g} m)",
+                         **values)
+        else:
+            self._status(diagnostics.OK, "committed: t_f frozen", **values)
+
+    @staticmethod
+    def _values(pred: CapturePrediction) -> dict[str, Any]:
+        g = np.asarray(pred.grasp_position, float)
+        runners = ";".join(f"t={o.t:.4f},cos_beta={o.cos_beta:.6f},feasible={o.feasible}"
+                           for o in pred.runner_ups)
+        return {"t_f": float(pred.t_f), "beta": float(pred.beta), "cos_beta": float(pred.cos_beta),
+                "status": str(pred.status.value), "feasible": bool(pred.feasible),
+                "grasp_x": float(g[0]), "grasp_y": float(g[1]), "grasp_z": float(g[2]),
+                "runner_ups": runners, "reason": pred.reason}
+
+    def _status(self, level: int, message: str, **values: Any) -> None:
+        self.last_level, self.last_message = level, message
+        if level == diagnostics.ERROR:
+            self.get_logger().warning(message, throttle_duration_sec=1.0)
+        publish_status(self, self.diag, level, message, values)
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point: ``ros2 run capture_planner capture_time``."""
+    spin_node(CaptureTime, args)
+
+
+if __name__ == "__main__":
+    main()
