@@ -437,3 +437,27 @@ def test_paper_initial_tip_and_com():
     tip = j2 + 1.0 * np.array([np.cos(t12), np.sin(t12)])
     np.testing.assert_allclose(r_e.ravel()[:2], tip, atol=1e-12)
     np.testing.assert_allclose(com[:2], 25 * (c1 + c2) / 1150.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ALL_SYSTEMS)
+def test_configuration_derivative_matches_pinocchio_integrate(name):
+    """dq/dt = qdot(q, v) (quaternion kinematics with the world-axes base angular velocity)
+    against a central difference of Pinocchio's exact integrate(q, eps * v_pin)."""
+    o = system(name)
+    d, pm = o.d, o.pm
+    qdot = ca.Function("qdot", [d.q, d.v], [d.qdot(d.q, d.v)])
+    eps = 1e-6
+    for k, (q, v, _) in enumerate(random_states(d, 20, seed=8)):
+        qp, vp = o.q_pin(q), o.T(q) @ v
+        dq_pin = (pin.integrate(pm, qp, eps * vp) - pin.integrate(pm, qp, -eps * vp)) / (2 * eps)
+        dq = call(qdot, q, v)[0].ravel()
+        if d.model.planar:  # Pinocchio stores (cos yaw, sin yaw): d/dt = wz * (-sin, cos)
+            ref = np.concatenate([dq_pin[:2], [v[2]], dq_pin[4:]])
+            np.testing.assert_allclose(dq_pin[2:4], v[2] * np.array([-np.sin(q[2]), np.cos(q[2])]),
+                                       atol=1e-8)
+        else:
+            # joints by name; a continuous joint's (cos, sin) pair: its rate from sin' = cos * rate
+            joints = [dq_pin[o.iq[j]] if o.nqj[j] == 1 else dq_pin[o.iq[j] + 1] / np.cos(q[7 + j])
+                      for j in range(d.n)]
+            ref = np.concatenate([dq_pin[:7], joints])
+        assert_rel(dq, ref, rtol=1e-7, what=f"{name} qdot state {k}")
