@@ -147,7 +147,9 @@ class EstimatorSettings:
 
     ``position_noise`` [m] and ``angle_noise`` [rad]: measurement std used when a measurement has
     no valid covariance.  ``process_noise`` [m^2/s^3] and ``angular_process_noise`` [rad^2/s^3]:
-    white-acceleration spectral densities.  ``outlier_sigma``: Mahalanobis gate (distance).
+    white-acceleration spectral densities (the torque-free target needs little angular process
+    noise: 1e-6 keeps the steady-state rate std ~1.5e-3 rad/s at 20 Hz; 1e-4 gives ~8e-3, at the
+    convergence threshold).  ``outlier_sigma``: Mahalanobis gate (distance).
     ``converged_position_std`` [m] and ``converged_angular_velocity_std`` [rad/s]: convergence
     thresholds (largest per-axis std).  ``max_consecutive_rejections``: restart after that many
     outliers in a row.  ``max_init_gap`` [s]: two-point initialisation only from measurements
@@ -158,7 +160,7 @@ class EstimatorSettings:
     position_noise: float = 0.02
     angle_noise: float = 0.01
     process_noise: float = 1e-4
-    angular_process_noise: float = 1e-4
+    angular_process_noise: float = 1e-6
     outlier_sigma: float = 5.0
     converged_position_std: float = 0.01
     converged_angular_velocity_std: float = 0.01
@@ -169,19 +171,19 @@ class EstimatorSettings:
 
     @classmethod
     def from_scenario(cls, scenario: Any, **overrides: Any) -> EstimatorSettings:
-        """From a ``Scenario``'s ``estimator.*`` keys (the rotational process noise defaults to
-        ``estimator.process_noise``); keyword overrides win."""
+        """From a ``Scenario``'s ``estimator.*`` keys (keys not in the schema yet, such as
+        ``angular_process_noise``, keep the class defaults); keyword overrides win."""
         g = scenario.group("estimator")
         kw: dict[str, Any] = {
             "position_noise": float(g["position_noise"]),
             "angle_noise": float(g["angle_noise"]),
             "process_noise": float(g["process_noise"]),
-            "angular_process_noise": float(g.get("angular_process_noise", g["process_noise"])),
             "outlier_sigma": float(g["outlier_sigma"]),
             "converged_position_std": float(g["converged_position_std"]),
         }
-        if "converged_angular_velocity_std" in g:
-            kw["converged_angular_velocity_std"] = float(g["converged_angular_velocity_std"])
+        for key in ("angular_process_noise", "converged_angular_velocity_std"):
+            if key in g:
+                kw[key] = float(g[key])
         kw.update(overrides)
         return cls(**kw)
 

@@ -16,6 +16,7 @@ never stops the node and never produces a NaN output.  Sim time (``use_sim_time`
 
 Node-local parameters (not yet in the scenario schema):
 ``estimator.converged_angular_velocity_std`` [rad/s] (default 0.01),
+``estimator.angular_process_noise`` [rad^2/s^3] (default 1e-6),
 ``estimator.stale_timeout`` [s] (default 2.0; a measurement older than this against the node
 clock is rejected), ``diagnostics_period`` [s] (default 0.5; at most one routine status per period,
 changes of level and errors are published immediately).
@@ -61,6 +62,9 @@ class TargetEstimator(Node):
         self.stale_timeout = float(_declare(
             self, "estimator.stale_timeout", 2.0,
             "Reject measurements older than this against the node clock [s]."))
+        self.angular_process_noise = float(_declare(
+            self, "estimator.angular_process_noise", 1e-6,
+            "Angular acceleration white-noise spectral density [rad^2/s^3]."))
         self.diagnostics_period = float(_declare(
             self, "diagnostics_period", 0.5, "Routine /diagnostics period [s] (node clock)."))
         self.filter: ekf.TargetEstimator | None = None
@@ -76,7 +80,8 @@ class TargetEstimator(Node):
         try:
             props = TargetProperties.from_scenario(self.scenario)
             settings = ekf.EstimatorSettings.from_scenario(
-                self.scenario, converged_angular_velocity_std=self.converged_w_std)
+                self.scenario, converged_angular_velocity_std=self.converged_w_std,
+                angular_process_noise=self.angular_process_noise)
         except (TargetValidationError, ValueError) as exc:
             self._report(diagnostics.ERROR, f"bad target parameters: {exc}", force=True)
             return
