@@ -21,6 +21,15 @@ from .dynamics import FreeFloatingDynamics
 from .numeric import FastFunction
 
 
+def _expand(f: ca.Function) -> ca.Function:
+    """SX evaluation is about twice as fast as MX: expand when the graph allows it (the spatial
+    forward dynamics keeps an MX linear solve and cannot be expanded)."""
+    try:
+        return f.expand()
+    except RuntimeError:
+        return f
+
+
 class Simulator:
     """RK4 integration of the free-floating system with a fixed step ``max_step`` [s]."""
 
@@ -79,7 +88,8 @@ class Simulator:
         h = dt / substeps
         for _ in range(substeps):
             x, w = self._rk4(x, w, lambda _t, _x: tau, ca.MX(0), h)
-        return ca.Function("sim_step", [x0, tau, dt], [x, w], ["x", "tau", "dt"], ["x_next", "work"])
+        return _expand(ca.Function("sim_step", [x0, tau, dt], [x, w], ["x", "tau", "dt"],
+                                   ["x_next", "work"]))
 
     # -- numeric API -------------------------------------------------------------------------------
     def step(self, x: np.ndarray, tau: np.ndarray, dt: float) -> tuple[np.ndarray, float]:
@@ -114,9 +124,9 @@ class Simulator:
         h = out_dt / substeps
         xa = ca.MX.sym("xa", self.nx + 2)  # [x; work; t]
         x, w, t = xa[:self.nx], xa[self.nx], xa[self.nx + 1]
-        for k in range(substeps):
-            x, w = self._rk4(x, w, tau_of_t, t + k * h, h)
-        F = ca.Function("interval", [xa], [ca.vertcat(x, w, t + out_dt)])
+        x, w = self._rk4(x, w, tau_of_t, t, h)
+        G = _expand(ca.Function("substep", [xa], [ca.vertcat(x, w, t + h)]))
+        F = G.fold(substeps) if substeps > 1 else G  # one output interval, only its end state
         accum = F.mapaccum("rollout", n_out)
         init = np.concatenate([np.asarray(x0, float), [0.0, t0]])
         traj = np.asarray(accum(init))
