@@ -147,6 +147,30 @@ class ArmKinematics:
         sols = self._solve(self._step_com, target, [np.atleast_1d(attitude), _as3(com)], seeds)
         return _sort(sols, reference)
 
+    def reachable_fixed_com(self, points: np.ndarray, attitude: float | np.ndarray,
+                            com: np.ndarray, seeds: np.ndarray | None = None,
+                            iterations: int = 30) -> np.ndarray:
+        """Batched reach test: bool per point (k, dim) [m], IK with fixed system COM from every
+        seed at once (one mapped CasADi call per Newton iteration)."""
+        pts = np.atleast_2d(np.asarray(points, float))
+        seeds = self.seeds if seeds is None else np.atleast_2d(seeds)
+        k, s = len(pts), len(seeds)
+        if k == 0:
+            return np.zeros(0, bool)
+        fmap = self._step_com.map(k * s)
+        th = np.tile(seeds.T, (1, k))
+        tgt = np.repeat(pts[:, :self.dim].T, s, axis=1)
+        att = np.repeat(np.atleast_1d(np.asarray(attitude, float))[:, None], k * s, axis=1)
+        c = np.repeat(_as3(com)[:, None], k * s, axis=1)
+        for _ in range(iterations):
+            th = np.asarray(fmap(th, tgt, att, c)[0])
+        _, r = fmap(th, tgt, att, c)
+        res = np.asarray(r).ravel()
+        tw = _wrap(th)
+        inside = np.all((tw >= self.lower[:, None] - 1e-9) & (tw <= self.upper[:, None] + 1e-9), 0)
+        good = (res < 1e-7) & inside
+        return good.reshape(k, s).any(axis=1)
+
     def nearest_fixed_base(self, target: np.ndarray, base_pose: np.ndarray,
                            reference: np.ndarray) -> IKSolution | None:
         """The IK branch nearest ``reference``, trying the reference as seed first (fast path)."""
@@ -206,12 +230,13 @@ def reachable_predicate(dynamics: FreeFloatingDynamics, q0: np.ndarray, margin: 
                 o[i] = s * margin
                 offsets.append(o)
 
+    seeds = np.vstack([theta0, kin.seeds])
+
     def reachable(points: np.ndarray) -> np.ndarray:
-        pts = np.atleast_2d(np.asarray(points, float))
-        out = np.zeros(len(pts), bool)
-        for j, p in enumerate(pts):
-            out[j] = all(kin.nearest_fixed_com(p[:kin.dim] + o, att, com, theta0) is not None
-                         for o in offsets)
+        pts = np.atleast_2d(np.asarray(points, float))[:, :kin.dim]
+        out = np.ones(len(pts), bool)
+        for o in offsets:
+            out &= kin.reachable_fixed_com(pts + o, att, com, seeds)
         return out if np.ndim(points) > 1 else out[:1]
 
     return reachable

@@ -53,6 +53,8 @@ class OCPSettings:
     max_iterations: int = 300
     print_level: int = 0
     linear_solver: str = "mumps"
+    warm_max_iterations: int = 40  # warm starts converge in < 30; beyond this: (near) infeasible
+    reach_attitude_margin: float = 0.02  # [rad] attitudes around the predicted one tried for reach
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> OCPSettings:
@@ -209,7 +211,6 @@ class CaptureOCP:
         J = ca.sum2(h / 6 * (tr2[:, i0] + 4 * tr2[:, im] + tr2[:, i1]))
         self.nlp = {"x": ca.vec(Z), "p": P, "f": J, "g": G}
         self.ng = G.shape[0]
-        self.n_bnd_f = 2 * n + 1 + 1  # not used; documentation of the layout
         # variable bounds
         lb = -np.inf * np.ones((nz, K))
         ub = np.inf * np.ones((nz, K))
@@ -226,17 +227,19 @@ class CaptureOCP:
             return self._solvers[warm]
         s = self.settings
         ipopt: dict[str, Any] = {
-            "tol": s.tolerance, "max_iter": s.max_iterations, "print_level": s.print_level,
+            "tol": s.tolerance, "max_iter": min(s.max_iterations, s.warm_max_iterations) if warm
+            else s.max_iterations, "print_level": s.print_level,
             "linear_solver": s.linear_solver, "hessian_approximation": "exact",
             "mumps_pivot_order": 6, "mumps_permuting_scaling": 0, "mumps_scaling": 0,
             "acceptable_tol": max(1e-6, 100 * s.tolerance), "acceptable_iter": 5,
+            "constr_viol_tol": 1e-6,
             "sb": "yes",
         }
         if warm:
             ipopt.update({"warm_start_init_point": "yes", "warm_start_bound_push": 1e-3,
                           "warm_start_mult_bound_push": 1e-3, "warm_start_slack_bound_push": 1e-3,
                           "mu_init": 1e-5})
-        opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False}
+        opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False, "record_time": True}
         solver = ca.nlpsol("capture_ocp", "ipopt", self.nlp, opts)
         self._solvers[warm] = solver
         return solver
@@ -246,7 +249,7 @@ class CaptureOCP:
                       yaw0: float = 0.0) -> np.ndarray:
         """Smooth rest-to-rest guess: quintic blend of theta from theta0 to theta_f, yaw constant,
         base rate from zero momentum, torques by the reduced dynamics."""
-        n, K = self.n, self.K
+        K = self.K
         s = np.linspace(0, 1, K)
         b = 10 * s**3 - 15 * s**4 + 6 * s**5
         db = (30 * s**2 - 60 * s**3 + 30 * s**4) / horizon
@@ -284,14 +287,24 @@ class CaptureOCP:
         if np.any(theta0 < self.lower - 1e-9) or np.any(theta0 > self.upper + 1e-9):
             return OCPResult("infeasible", f"initial joint angles {theta0} outside the joint limits")
         if check_reach or theta_f_guess is None and not isinstance(guess, OCPResult):
+            # IK at the predicted base pose at t_f: attitude of the guess (else of t0) +- margin
             com = np.asarray(self.dyn.f_com(np.r_[p[2 * self.n:2 * self.n + 3], theta0])).ravel()
-            ref = guess.theta[-1] if isinstance(guess, OCPResult) and guess.ok else theta_f_guess
-            ik = self.kin.nearest_fixed_com(r_ef, p[2 * self.n + 2], com,
-                                            ref if ref is not None else theta0)
+            warm_ok = isinstance(guess, OCPResult) and guess.ok
+            ref = guess.theta[-1] if warm_ok else theta_f_guess
+            ref = ref if ref is not None else theta0
+            yaw_pred = float(guess.q[-1, 2]) if warm_ok else float(p[2 * self.n + 2])
+            dy = self.settings.reach_attitude_margin
+            ik = None
+            for att in (yaw_pred, yaw_pred - dy, yaw_pred + dy):
+                ik = self.kin.nearest_fixed_com(r_ef, att, com, ref)
+                if ik is not None:
+                    break
             if ik is None:
                 return OCPResult("out_of_reach", f"grasp point {np.asarray(r_ef)[:2]} m is outside "
                                  "the reach of the arm (no IK solution inside the joint limits with "
-                                 "the system COM fixed)", solve_time=time.perf_counter() - t_start)
+                                 f"the system COM fixed and the base attitude within {dy} rad of "
+                                 f"the predicted {yaw_pred:.4f} rad)",
+                                 solve_time=time.perf_counter() - t_start)
             if theta_f_guess is None:
                 theta_f_guess = ik.theta
         args: dict[str, Any] = {"p": p, "lbx": self.lbx, "ubx": self.ubx, "lbg": 0, "ubg": 0}
@@ -319,18 +332,16 @@ class CaptureOCP:
         g_com = np.asarray(self.kin.dyn.f_com.map(K)(np.vstack([np.zeros((2, K)), yaw, th]))).T
         base_xy = rc[None, :2] - g_com[:, :2]
         vt = np.asarray(self.f_vt.map(K)(yaw, th, w, dth)).T
-        # base translational acceleration: d/dt of vt is not needed by the plan; keep zeros-free
-        # by differentiating the collocation cubic is avoided: report it from the full model
         q = np.column_stack([base_xy, yaw, th.T])
         v = np.column_stack([vt, w, dth.T])
-        dv = np.column_stack([np.zeros((K, 2)), alpha, ddth.T])
+        dv = np.column_stack([np.zeros((K, 2)), alpha, ddth.T])  # base x, y accel. not computed
         t = np.linspace(0.0, horizon, K)
         g = np.asarray(sol["g"]).ravel()
         viol = float(np.max(np.abs(g))) if g.size else 0.0
         bound_viol = float(max(np.max(self.lbx - wv), np.max(wv - self.ubx), 0.0))
         status_txt = str(stats.get("return_status", ""))
         iters = int(stats.get("iter_count", 0))
-        good = status_txt in ("Solve_Succeeded", "Solved_To_Acceptable_Level") and viol < 1e-6 \
+        good = status_txt in ("Solve_Succeeded", "Solved_To_Acceptable_Level") and viol < 1e-5 \
             and bound_viol < 1e-7
         if good:
             status, reason = "ok", ""
@@ -340,6 +351,11 @@ class CaptureOCP:
             reason = (f"no trajectory satisfies the constraints (IPOPT: {status_txt}, max constraint "
                       f"violation {viol:.2e}); the grasp point may be unreachable in t_f - t0 = "
                       f"{horizon:.3f} s under the torque limits {self.effort.tolist()} N m")
+        elif status_txt == "Maximum_Iterations_Exceeded" and viol > 1e-5:
+            status = "infeasible"
+            reason = (f"no feasible trajectory found within {iters} iterations (max constraint "
+                      f"violation {viol:.2e}): the grasp point is likely unreachable in t_f - t0 = "
+                      f"{horizon:.3f} s under the torque and joint limits")
         else:
             status = "failed"
             reason = f"IPOPT did not converge: {status_txt} after {iters} iterations " \

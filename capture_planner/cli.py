@@ -1,0 +1,125 @@
+"""``capture-plan``: capture-time prediction (Sec. 3) and the minimum-reaction-torque plan (Sec. 4-5)
+without ROS.
+
+    capture-plan --config FILE [--samples N] [--sampler mh|mc|qmc|sigma] [--seed S]
+                 [--output plan.json] [--workers W] [--intervals N]
+
+``--samples 0``: nominal OCP only; ``--sampler sigma`` picks its own number of points (2d+1).
+Prints a summary; writes the plan file (docs/plan_format.md).  Exit code 0 on success, 1 when no
+plan could be made (reason printed), 2 on a bad command line or configuration.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import numpy as np
+
+from .core.config import ConfigError, load_scenario
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="capture-plan", description=__doc__.split("\n\n")[0])
+    p.add_argument("--config", required=True, help="scenario parameter file (YAML)")
+    p.add_argument("--samples", type=int, default=None, help="boundary samples (0: nominal only); "
+                   "default planner.samples")
+    p.add_argument("--sampler", choices=("mh", "mc", "qmc", "sigma"), default=None,
+                   help="default planner.sampler")
+    p.add_argument("--seed", type=int, default=None, help="default planner.seed")
+    p.add_argument("--output", default=None, help="plan JSON file to write")
+    p.add_argument("--workers", type=int, default=None, help="worker processes (planner.workers)")
+    p.add_argument("--intervals", type=int, default=None, help="collocation intervals")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        scenario = load_scenario(args.config)
+        if args.intervals is not None:
+            scenario = scenario.with_overrides(**{"planner.intervals": args.intervals})
+        for name, val in (("samples", args.samples), ("seed", args.seed), ("workers", args.workers)):
+            if val is not None and (val < 0 or name == "workers" and val < 1):
+                raise ConfigError(f"--{name}: invalid value {val}")
+        from .core.dynamics import dynamics_from_scenario
+
+        dyn = dynamics_from_scenario(scenario)
+    except (ConfigError, ValueError, OSError) as exc:
+        print(f"capture-plan: error: {exc}", file=sys.stderr)
+        return 2
+    if not dyn.model.planar:
+        print("capture-plan: error: only the planar root joint is supported by the planner "
+              "(scenario.root_joint: planar)", file=sys.stderr)
+        return 2
+    from .core.capture import CaptureSettings, find_capture_time
+    from .core.kinematics import reachable_predicate
+    from .core.ocp import OCPSettings, CaptureOCP
+    from .core.plan import CaptureInfo
+    from .core.sampling import build_plan
+    from .core.target import TargetProperties, TargetState
+
+    samples = scenario["planner.samples"] if args.samples is None else args.samples
+    sampler = scenario["planner.sampler"] if args.sampler is None else args.sampler
+    seed = scenario["planner.seed"] if args.seed is None else args.seed
+    workers = scenario["planner.workers"] if args.workers is None else args.workers
+    if sampler == "sigma" and args.samples is None:
+        samples = 1  # sigma points choose their own number (2d+1); only --samples 0 disables
+    theta0 = np.asarray(scenario["initial.joint_positions"] or np.zeros(dyn.n), float)
+    if len(theta0) != dyn.n:
+        print(f"capture-plan: error: config key 'initial.joint_positions': expected {dyn.n} "
+              f"entries, got {len(theta0)}", file=sys.stderr)
+        return 2
+    pose0 = np.asarray(scenario["initial.base_pose"] or np.zeros(3), float)
+    q0 = np.r_[pose0, theta0]
+    com = np.asarray(dyn.f_com(q0)).ravel()
+    t0 = time.perf_counter()
+    try:
+        state = TargetState.from_scenario(scenario)
+        props = TargetProperties.from_scenario(scenario)
+        csettings = CaptureSettings.from_scenario(scenario)
+    except ValueError as exc:
+        print(f"capture-plan: error: target: {exc}", file=sys.stderr)
+        return 2
+    # reach tested exactly (margin 0): the OCP re-checks reach and feasibility per solve
+    pred = find_capture_time(state, props, csettings, com, t_now=0.0,
+                             reachable=reachable_predicate(dyn, q0, 0.0))
+    t_capture = time.perf_counter() - t0
+    print(f"capture time: {pred.status}: t_f = {pred.t_f:.4f} s, grasp point "
+          f"{np.round(pred.grasp_position[:2], 4).tolist()} m, cos beta = {pred.cos_beta:.5f} "
+          f"({t_capture:.2f} s)")
+    if not pred.ok:
+        print(f"capture-plan: no capture opportunity: {pred.reason}", file=sys.stderr)
+        return 1
+    capture = CaptureInfo(float(pred.t_f), np.asarray(pred.grasp_position, float).tolist(),
+                          np.asarray(pred.grasp_velocity, float).tolist(), float(pred.cos_beta))
+    ocp = CaptureOCP(dyn, OCPSettings.from_scenario(scenario))
+    try:
+        plan = build_plan(ocp, theta0, pred.grasp_position[:2], float(pred.t_f), capture, pose0,
+                          samples=samples, sampler=sampler, seed=seed,
+                          sigma_initial=scenario["planner.sigma_initial"],
+                          sigma_final=scenario["planner.sigma_final"], workers=workers,
+                          progress=not args.quiet and sys.stderr.isatty())
+    except KeyboardInterrupt:
+        print("capture-plan: interrupted", file=sys.stderr)
+        return 130
+    s = plan.summary
+    print(f"plan: {s.status}")
+    if plan.ok:
+        print(f"  sampler {s.sampler}, samples {s.samples}, wall {s.solve_time_s:.3f} s, "
+              f"rows {len(plan.t)}, tau interpolation {plan.tau_interpolation}")
+        print(f"  theta(t0) = {np.round(plan.theta[0], 4).tolist()} rad, theta(t_f) = "
+              f"{np.round(plan.theta[-1], 4).tolist()} rad")
+        print(f"  cost J = {s.cost:.4f} N^2 m^2 s, max base attitude change = "
+              f"{s.max_base_attitude_change:.4f} rad, e_f = {np.round(s.ee_error_tf, 4).tolist()} m, "
+              f"tau saturated = {s.tau_saturated}")
+    if args.output:
+        plan.save(args.output)
+        print(f"wrote {args.output}")
+    return 0 if plan.ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,62 @@
+# The paper's planar scenario (Flores-Abad et al. 2016, Sec. 5) with the base inertia of a solid
+# 1100 kg, 1 m cube (183.33 kg m^2) instead of Table 1's 25 kg m^2: with it the paper's Fig. 5-7 come back
+# (docs/paper_comparison.md).  Otherwise a copy of config/paper_table1.yaml.
+/**:
+  ros__parameters:
+    scenario:
+      name: paper_cube_base
+      urdf: ../urdf/paper_planar_arm.urdf
+      root_joint: planar
+      end_effector: end_effector
+    base:
+      mass: 1100.0
+      inertia: [183.333, 183.333, 183.333, 0.0, 0.0, 0.0]  # m a^2 / 6 = 1100 / 6 kg m^2
+    initial:
+      joint_positions: [0.5235987755982988, 0.7853981633974483]   # pi/6, pi/4 (Sec. 5.1)
+      joint_velocities: [0.0, 0.0]
+      base_pose: [0.0, 0.0, 0.0]
+    # TARGET (issue 3): the paper's printed R(t0), R(t_f), r(t0), v(t0) are mutually inconsistent
+    # with w t_f: R(t0) -> R(t_f) turns -165 deg but w t_f = +124 deg; w z x R(t0) a = [-0.27, 0]
+    # m/s, not the printed v(t0) = [0, 0.2705]; |r(t_f) - r(t0)| = 0.76 m matches neither chord
+    # (0.88 m for 124 deg, 0.99 m for 165 deg on |a| = 0.5 m).
+    # This state is derived instead by capture.paper_target_initial_state():
+    # COM fixed (v_t = 0), spin +0.541 rad/s about z (counter-clockwise), a = [0.5, 0, 0] in Ft,
+    # and at t_f = 4 s the grasp point is at r(t_f) = [2.22, 1.0] m with its velocity exactly
+    # along +(r - r_c) (cos beta = 1, Eq. 8), r_c = [0.052792, 0.026804] m from the Table 1
+    # masses (the paper's 0.268 is a typo for 0.0268).  Then r(t0) = [1.522, 1.541] m, 0.13 m from
+    # the arm tip [1.625, 1.466] m as in Fig. 4 (clockwise spin would put it 1.45 m away).
+    # Yaw at t0 = 170.195 deg.
+    target:
+      mass: 225.0
+      inertia: [18.0, 18.0, 18.0, 0.0, 0.0, 0.0]
+      half_size: 0.5
+      position: [2.015175994883, 1.456121833426, 0.0]
+      orientation: [0.0, 0.0, 0.996341313468, 0.085463366867]
+      velocity: [0.0, 0.0, 0.0]
+      angular_velocity: [0.0, 0.0, 0.541]
+      grasp_point: [0.5, 0.0, 0.0]
+    capture:
+      lead_time: 1.0
+      horizon: 12.0
+      direction: away
+      coarse_step: 0.05
+      reach_margin: 0.005        # the paper's grasp point [2.22, 1.0] lies 1.99 m from joint 1 (reach 2.0 m)
+    planner:
+      intervals: 20  # 0.1 mm tip accuracy (bench/bench_planner.py)
+      tolerance: 1.0e-6
+      max_iterations: 300
+      samples: 0
+      sampler: qmc
+      seed: 0
+      sigma_initial: [0.02, 0.02]
+      sigma_final: [0.02, 0.02]
+      workers: 2
+    sim:
+      rate: 200.0
+      real_time_factor: 20.0
+      observation_time: 20.0     # the estimator observes the target for 20 s before t0 (1 s wall at 20x)
+      sensor_noise: 0.02
+      kp: [40.0, 40.0]
+      kd: [12.0, 12.0]
+      capture_tolerance: 0.01
+      timeout: 30.0
