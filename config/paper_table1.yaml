@@ -40,7 +40,7 @@
       horizon: 12.0
       direction: away
       coarse_step: 0.05
-      reach_margin: 0.02
+      reach_margin: 0.005        # the paper's grasp point [2.22, 1.0] lies 1.99 m from joint 1 (reach 2.0 m)
     planner:
       intervals: 40
       tolerance: 1.0e-8

@@ -109,6 +109,13 @@ SCHEMA: tuple[Param, ...] = (
           check=_positive),
     Param("capture.reach_margin", "double", 0.02, "Margin inside the workspace boundary [m].",
           check=_non_negative),
+    Param("capture.t_f_tolerance", "double", 0.02, "Republish the prediction when t_f moves more "
+          "than this [s].", check=_positive),
+    Param("capture.consistency_tolerance", "double", 0.05, "After the plan is committed: ERROR if "
+          "the estimate moves the committed grasp point this far [m].", check=_positive),
+    Param("capture.reachability", "string", "check", "Reachability in the search: 'check' (search "
+          "freely, check the chosen point, search with the predicate only if it fails), 'search' "
+          "(predicate at every sample) or 'none'.", check=_one_of("check", "search", "none")),
     # --- planner (Sec. 4-5) ------------------------------------------------------------------
     Param("planner.intervals", "int", 40, "Collocation intervals over [t0, t_f].", check=_positive),
     Param("planner.tolerance", "double", 1e-8, "IPOPT tolerance.", check=_positive),
@@ -151,8 +158,14 @@ SCHEMA: tuple[Param, ...] = (
           check=_positive),
     Param("estimator.angle_noise", "double", 0.01, "Measurement attitude std assumed [rad].",
           check=_positive),
-    Param("estimator.process_noise", "double", 1e-4, "Process noise spectral density.",
-          check=_positive),
+    Param("estimator.process_noise", "double", 1e-4, "Translational acceleration noise density "
+          "[m^2/s^3].", check=_positive),
+    Param("estimator.angular_process_noise", "double", 1e-6, "Angular acceleration noise density "
+          "[rad^2/s^3].", check=_positive),
+    Param("estimator.converged_angular_velocity_std", "double", 0.01, "Angular velocity std "
+          "counted as converged [rad/s].", check=_positive),
+    Param("estimator.stale_timeout", "double", 2.0, "Reject a measurement older than this against "
+          "the node clock [s].", check=_positive),
     Param("estimator.outlier_sigma", "double", 5.0, "Reject measurements beyond this many std "
           "(Mahalanobis).", check=_positive),
     Param("estimator.converged_position_std", "double", 0.01, "Position std counted as converged "

@@ -105,7 +105,7 @@ class DiagnosticsPublisher:
         clean = {k: (v if not (isinstance(v, float) and not math.isfinite(v)) else str(v))
                  for k, v in self.values.items()}
         status = diagnostics.make_status(self.name, self.level, self.message, clean)
-        stamp = self.node.get_clock().now().nanoseconds
+        stamp = self.node.get_clock().now().nanoseconds * 1e-9  # make_array takes seconds
         self.publisher.publish(diagnostics.make_array(stamp, [status, *extra]))
 
 
