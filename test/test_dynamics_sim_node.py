@@ -35,7 +35,7 @@ def _ros_args() -> list[str]:
 class Probe:
     """Test node: collects what the simulator publishes."""
 
-    def __init__(self, node) -> None:  # noqa: ANN001 - rclpy Node
+    def __init__(self, node) -> None:
         self.node = node
         self.lock = threading.Lock()
         self.joints: list = []
@@ -53,14 +53,14 @@ class Probe:
         spec = TOPICS[PLANNER_TRAJECTORY]
         self.traj_pub = node.create_publisher(spec.msg_type, PLANNER_TRAJECTORY, spec.qos)
 
-    def _diag(self, msg) -> None:  # noqa: ANN001
+    def _diag(self, msg) -> None:
         for st in msg.status:
             if st.name == "dynamics_sim":
                 self.statuses.append(diagnostics.status_to_dict(st))
 
 
 @pytest.fixture
-def sim_and_probe(ros_context, ros_executor, wait_for):  # noqa: ANN001, ANN201
+def sim_and_probe(ros_context, ros_executor, wait_for):
     from rclpy.node import Node
 
     sim = DynamicsSim(context=ros_context, cli_args=_ros_args())
@@ -73,7 +73,7 @@ def sim_and_probe(ros_context, ros_executor, wait_for):  # noqa: ANN001, ANN201
     sim.close()
 
 
-def test_tracks_and_conserves_momentum(sim_and_probe, wait_for) -> None:  # noqa: ANN001
+def test_tracks_and_conserves_momentum(sim_and_probe, wait_for) -> None:
     sim, probe = sim_and_probe
     s = load_scenario(CONFIG)
     dyn = dynamics_from_scenario(s)
@@ -124,7 +124,7 @@ def test_tracks_and_conserves_momentum(sim_and_probe, wait_for) -> None:  # noqa
     np.testing.assert_allclose(final.positions, pos[-1], atol=2e-3)
 
 
-def test_bad_trajectories_are_rejected(sim_and_probe, wait_for) -> None:  # noqa: ANN001
+def test_bad_trajectories_are_rejected(sim_and_probe, wait_for) -> None:
     sim, probe = sim_and_probe
     names = sim.joint_names
     t = np.array([0.0, 1.0])
