@@ -56,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from .core.capture import CaptureSettings, find_capture_time
     from .core.kinematics import reachable_predicate
-    from .core.ocp import OCPSettings, CaptureOCP
+    from .core.ocp import CaptureOCP, OCPSettings
     from .core.plan import CaptureInfo
     from .core.sampling import build_plan
     from .core.target import TargetProperties, TargetState
