@@ -53,10 +53,16 @@
       workers: 2
     sim:
       rate: 200.0
-      real_time_factor: 20.0
-      observation_time: 20.0     # the estimator observes the target for 20 s before t0 (1 s wall at 20x)
+      real_time_factor: 10.0     # the simulator can run >= 20x (bench); 10x leaves the planner its time
+      observation_time: 30.0     # observe the target for 30 s before t0 (3 s wall at 10x)
       sensor_noise: 0.02
       kp: [40.0, 40.0]
       kd: [12.0, 12.0]
       capture_tolerance: 0.01
       timeout: 30.0
+    estimator:
+      position_noise: 0.02
+      angle_noise: 0.01
+      process_noise: 1.0e-8      # the target is torque-free (Sec. 2.3): almost no process noise
+      outlier_sigma: 5.0
+      converged_position_std: 0.01

@@ -32,7 +32,7 @@ from capture_msgs_py import (
     odometry_from_msg,
     odometry_to_msg,
     time_to_seconds,
-    to_time_msg,
+    trajectory_to_msg,
 )
 from capture_msgs_py.topics import (
     CAPTURE_PREDICTION,
@@ -216,8 +216,10 @@ def test_holds_after_commit(harness: Harness) -> None:
     harness.send(estimate_msg(TRUTH_T0, T0))
     assert wait_for(lambda: len(harness.predictions) == 1, 5.0)
     t_f = time_to_seconds(harness.predictions[0].header.stamp)
-    plan = JointTrajectory()
-    plan.header.stamp = to_time_msg(T0 + 0.5)
+    # A one-point trajectory is the planner's hold command: it commits nothing.
+    hold = trajectory_to_msg(["joint1", "joint2"], T0 + 0.5, [0.0], [[0.5, 0.7]])
+    harness.plan_pub.publish(hold)
+    plan = trajectory_to_msg(["joint1", "joint2"], T0 + 0.5, [0.0, 1.0], [[0.5, 0.7], [0.6, 0.6]])
     harness.plan_pub.publish(plan)
     assert wait_for(lambda: harness.node.committed_start is not None, 5.0)
     harness.set_clock(T0 + 1.0)

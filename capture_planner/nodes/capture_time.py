@@ -81,7 +81,6 @@ from capture_planner.core.target import (
     quat_to_rot,
 )
 from capture_planner.nodes.common import DiagnosticsPublisher, load_node_scenario, spin_node
-from capture_planner.nodes.target_estimator import publish_status
 
 NODE_NAME = "capture_time"
 
@@ -196,7 +195,12 @@ class CaptureTime(Node):
             self.q[: self.dyn.model.base_nq] = base
 
     def _on_trajectory(self, msg: JointTrajectory) -> None:
+        """A capture plan commits the prediction at its start; a one-point hold trajectory (the
+        planner's answer when no feasible plan exists) cancels the commitment."""
         with self._lock:
+            if len(msg.points) < 2:
+                self.committed_start = None
+                return
             self.committed_start = time_to_seconds(msg.header.stamp)
 
     @property
@@ -382,7 +386,7 @@ class CaptureTime(Node):
         self.last_level, self.last_message = level, message
         if level == diagnostics.ERROR:
             self.get_logger().warning(message, throttle_duration_sec=1.0)
-        publish_status(self, self.diag, level, message, values)
+        self.diag.publish(level, message, **values)
 
 
 def main(args: list[str] | None = None) -> None:

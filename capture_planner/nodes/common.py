@@ -10,13 +10,14 @@ script sets it), else against the package.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable
+import threading
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import rclpy
-from diagnostic_msgs.msg import DiagnosticStatus
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -79,9 +80,13 @@ def scenario_from_parameters(node: Node) -> Scenario:
 
 
 class DiagnosticsPublisher:
-    """Publishes one node's status on /diagnostics: level, message and key-values."""
+    """Publishes one node's status on /diagnostics: level, message and key-values.
 
-    def __init__(self, node: Node, name: str) -> None:
+    Every ``publish`` states the whole status (values replace the previous ones).  A steady
+    (wall-clock) heartbeat republishes the current status every ``heartbeat_s``, so a late
+    subscriber learns it too and it flows before sim time starts."""
+
+    def __init__(self, node: Node, name: str, heartbeat_s: float = 1.0) -> None:
         self.node = node
         self.name = name
         spec = TOPICS[DIAGNOSTICS]
@@ -89,24 +94,34 @@ class DiagnosticsPublisher:
         self.level = diagnostics.OK
         self.message = "starting"
         self.values: dict[str, Any] = {}
+        self._lock = threading.Lock()
+        if heartbeat_s > 0:
+            self._timer = node.create_timer(heartbeat_s, self._heartbeat,
+                                            clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def set(self, level: int, message: str, **values: Any) -> None:
-        """Record the current status (published by ``publish``)."""
-        self.level, self.message = level, message
-        self.values.update(values)
+        """Record the current status without publishing it (the heartbeat will)."""
+        clean = {k: (str(v) if isinstance(v, float) and not math.isfinite(v) else v)
+                 for k, v in values.items()}
+        with self._lock:
+            self.level, self.message, self.values = level, message, clean
 
-    def publish(self, level: int | None = None, message: str | None = None,
-                extra: Iterable[DiagnosticStatus] = (), **values: Any) -> None:
-        if level is not None:
-            self.level = level
-        if message is not None:
-            self.message = message
-        self.values.update(values)
-        clean = {k: (v if not (isinstance(v, float) and not math.isfinite(v)) else str(v))
-                 for k, v in self.values.items()}
-        status = diagnostics.make_status(self.name, self.level, self.message, clean)
+    def publish(self, level: int, message: str, **values: Any) -> None:
+        """Record and publish a status now, stamped with the node clock."""
+        self.set(level, message, **values)
+        self._send()
+
+    def _heartbeat(self) -> None:
+        try:
+            self._send()
+        except Exception:
+            pass
+
+    def _send(self) -> None:
+        with self._lock:
+            status = diagnostics.make_status(self.name, self.level, self.message, self.values)
         stamp = self.node.get_clock().now().nanoseconds * 1e-9  # make_array takes seconds
-        self.publisher.publish(diagnostics.make_array(stamp, [status, *extra]))
+        self.publisher.publish(diagnostics.make_array(stamp, [status]))
 
 
 def load_node_scenario(node: Node, diag: DiagnosticsPublisher | None = None) -> Scenario | None:

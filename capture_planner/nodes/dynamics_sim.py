@@ -55,7 +55,7 @@ class DynamicsSim(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("dynamics_sim", **kwargs)
         self.diag = DiagnosticsPublisher(self, "dynamics_sim")
-        self.declare_parameter("publish_rate", 50.0)
+        self.declare_parameter("publish_rate", 25.0)
         self.declare_parameter("autostart", True)
         self.declare_parameter("stop_after_capture", 1.0)
         self.scenario = load_node_scenario(self, self.diag)

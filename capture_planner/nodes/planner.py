@@ -5,7 +5,9 @@ Inputs: ``/capture/prediction`` (header.stamp = t_f, pose = grasp point), ``/joi
 (``header.stamp`` = start time t0; points with time_from_start, positions, velocities,
 accelerations and efforts = the planned torques tau*).
 
-The solve runs on a worker thread so the node stays responsive.  Latency is accounted for: the
+The solve runs in a planning process of its own (``core.planning.PlannerProcess``: the OCP and
+its sample workers are built once, at start-up), driven from a worker thread, so the node stays
+responsive and planning does not compete with the node's threads for the GIL.  Latency is accounted for: the
 plan starts at ``max(t0, now + latency)`` in sim time, where t0 = ``sim.observation_time`` is the
 paper's t0 and the latency allowance is the larger of ``planner.start_delay`` and 1.5x the last
 measured planning time (sim time); a plan that would be published after its own start is solved
@@ -40,7 +42,8 @@ from capture_msgs_py import (
 )
 from capture_msgs_py.topics import BASE_ODOM, CAPTURE_PREDICTION, JOINT_STATES, PLANNER_TRAJECTORY
 from capture_planner.core.dynamics import dynamics_from_scenario
-from capture_planner.core.planning import CapturePlanner, PlanRequest, PlanResult
+from capture_planner.core.plan import Plan
+from capture_planner.core.planning import PlannerProcess, PlanRequest
 from capture_planner.nodes.common import DiagnosticsPublisher, load_node_scenario, spin_node
 
 #: A prediction that moves its capture time by more than this counts as new [s].
@@ -53,6 +56,7 @@ MIN_HORIZON = 0.5
 class _Prediction:
     t_f: float
     grasp_position: np.ndarray
+    grasp_velocity: np.ndarray
 
 
 class Planner(Node):
@@ -66,14 +70,15 @@ class Planner(Node):
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="planner-solve")
         self._job: Future | None = None
         self._pending: _Prediction | None = None
+        self.plans_published = 0
         self._planned_for: _Prediction | None = None
         self.published: list[Any] = []  # (start, end) of published plans, for tests
-        self.last_result: PlanResult | None = None
+        self.last_result: Plan | None = None
         self._joints: tuple[float, np.ndarray, np.ndarray] | None = None
         self._base_pose: np.ndarray | None = None
         self._committed_start: float | None = None
         self._latency = 0.0
-        self.planner: CapturePlanner | None = None
+        self.planner: PlannerProcess | None = None
         if self.scenario is None:
             return
         s = self.scenario
@@ -93,7 +98,7 @@ class Planner(Node):
     def _build(self) -> None:
         assert self.scenario is not None
         t = time.perf_counter()
-        self.planner = CapturePlanner(self.scenario, self.dyn)
+        self.planner = PlannerProcess(self.scenario)
         self.diag.publish(diagnostics.OK, "ready, waiting for a capture prediction",
                           build_time_s=time.perf_counter() - t)
 
@@ -136,12 +141,12 @@ class Planner(Node):
 
     def _on_prediction(self, msg: Odometry) -> None:
         t_f = time_to_seconds(msg.header.stamp)
-        p = msg.pose.pose.position
-        r = np.array([p.x, p.y, p.z])
-        if not (math.isfinite(t_f) and np.all(np.isfinite(r))):
+        od = odometry_from_msg(msg, twist_in_world=True)
+        r, v = np.asarray(od.position, float), np.asarray(od.linear, float)
+        if not (math.isfinite(t_f) and np.all(np.isfinite(r)) and np.all(np.isfinite(v))):
             self.diag.publish(diagnostics.ERROR, "capture prediction with NaN/inf ignored")
             return
-        pred = _Prediction(t_f, r)
+        pred = _Prediction(t_f, r, v)
         with self._lock:
             if self._committed_start is not None and self._now() >= self._committed_start:
                 self.diag.publish(diagnostics.OK, "plan committed: prediction ignored",
@@ -160,7 +165,11 @@ class Planner(Node):
 
     # -- planning (worker thread) ---------------------------------------------------------------
     def _solve_loop(self) -> None:
-        self._ready.result()
+        try:
+            self._ready.result()
+        except Exception as exc:
+            self.diag.publish(diagnostics.ERROR, f"planner could not start: {exc}")
+            return
         while True:
             with self._lock:
                 pred, self._pending = self._pending, None
@@ -189,17 +198,24 @@ class Planner(Node):
                 return
             _, theta0, _ = joints
             request = PlanRequest(theta0=theta0, grasp_position=pred.grasp_position,
-                                  horizon=horizon, base_pose0=base)
+                                  horizon=horizon, base_pose0=base,
+                                  grasp_velocity=pred.grasp_velocity)
             wall = time.perf_counter()
-            result = self.planner.plan(request)
+            try:
+                result = self.planner.plan(request)
+            except (RuntimeError, TimeoutError) as exc:
+                self._fail(str(exc), theta0)
+                return
             wall = time.perf_counter() - wall
             done = self._now()
             self._latency = max(done - now, 0.0)
             self.last_result = result
             if not result.ok:
-                self._fail(result.reason, theta0, status=result.status, solve_time_s=wall)
+                self._fail(result.summary.status, theta0, solve_time_s=wall)
                 return
-            if done >= start - 1e-3:
+            # The plan must reach the simulator before its start: keep a quarter of the
+            # allowance (at least 50 ms sim) as margin for delivery.
+            if done >= start - max(0.05, 0.25 * latency):
                 self.diag.publish(diagnostics.WARN, f"plan late by {done - start:.3f} s (sim); "
                                   "replanning with a later start", latency=self._latency)
                 continue
@@ -207,7 +223,7 @@ class Planner(Node):
             return
         self._fail("planning repeatedly slower than the latency allowance", joints[1])
 
-    def _publish_plan(self, start: float, result: PlanResult, pred: _Prediction, wall: float) -> None:
+    def _publish_plan(self, start: float, result: Plan, pred: _Prediction, wall: float) -> None:
         m = self.dyn.model
         tau = np.clip(result.tau, -m.effort, m.effort)
         theta = np.clip(result.theta, m.lower, m.upper)
@@ -221,11 +237,13 @@ class Planner(Node):
             self._planned_for = pred
             self._committed_start = start
             self.published.append((start, start + float(result.t[-1])))
+        self.plans_published += 1
+        sm = result.summary
         self.diag.publish(diagnostics.OK, "trajectory published", start=start,
-                          t_f=start + float(result.t[-1]), cost=result.cost,
-                          max_base_attitude_change=result.max_base_attitude_change,
-                          solve_time_s=wall, samples=result.samples, sampler=result.sampler,
-                          latency_sim_s=self._latency)
+                          t_f=start + float(result.t[-1]), cost=sm.cost,
+                          max_base_attitude_change=sm.max_base_attitude_change,
+                          solve_time_s=wall, samples=sm.samples, sampler=sm.sampler,
+                          latency_sim_s=self._latency, plans=self.plans_published)
 
     def _fail(self, reason: str, theta: np.ndarray | None, **values: Any) -> None:
         """No feasible plan: hold the arm where it is and report ERROR."""

@@ -24,7 +24,6 @@ changes of level and errors are published immediately).
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -169,27 +168,14 @@ class TargetEstimator(Node):
                           converged=est.converged, stamp=est.stamp)
         if self.filter is not None:
             values.update(accepted=self.filter.accepted_count, rejected=self.filter.rejected_count)
-        self.diag.set(level, message, **values)
+        self.diag.set(level, message, **values)  # the heartbeat republishes it
         if level == diagnostics.ERROR:
             self.get_logger().warning(message, throttle_duration_sec=1.0)
         if not due:
             return
         self._last_level = level
         self._last_diag_time = now
-        publish_status(self, self.diag, level, message, values)
-
-
-def publish_status(node: Node, diag: DiagnosticsPublisher, level: int, message: str,
-                   values: dict[str, Any]) -> None:
-    """Publish one status on /diagnostics stamped with the node clock (non-finite floats are sent
-    as text).  Used instead of ``DiagnosticsPublisher.publish``, which passes the stamp in ns to
-    ``make_array`` (seconds expected): it overflows once the clock passes 2.1 s."""
-    clean = {k: (str(v) if isinstance(v, float) and not math.isfinite(v) else v)
-             for k, v in values.items()}
-    diag.level, diag.message, diag.values = level, message, dict(clean)
-    status = diagnostics.make_status(diag.name, level, message, clean)
-    stamp = node.get_clock().now().nanoseconds * 1e-9
-    diag.publisher.publish(diagnostics.make_array(stamp, [status]))
+        self.diag.publish(level, message, **values)
 
 
 def main(args: list[str] | None = None) -> None:

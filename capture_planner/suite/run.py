@@ -152,8 +152,10 @@ def run_suite(config: str | Path = DEFAULT_CONFIG, bag: str | Path | None = None
             executor.add_node(n)
         spin_thread = threading.Thread(target=executor.spin, daemon=True)
         spin_thread.start()
-        # Start the clock only once the recorder and the nodes see each other (no lost messages).
-        _wait_for_graph(recorder, monitor_node, timeout=30.0)
+        # Start the clock only once the recorder and the nodes see each other (no lost messages)
+        # and every node has said it is ready (the planner has built its OCP).
+        _wait_for_graph(recorder, monitor_node, timeout=60.0)
+        _wait_ready(monitor, timeout=120.0)
         if sim is not None:
             if sim.world is None:
                 raise RuntimeError("dynamics_sim could not start (see its diagnostics)")
@@ -185,19 +187,55 @@ def run_suite(config: str | Path = DEFAULT_CONFIG, bag: str | Path | None = None
                 c.wait(timeout=10)
             except subprocess.TimeoutExpired:
                 c.kill()
-        executor.shutdown(timeout_sec=2)
+        # Stop the producers first, let the recorder take what is in flight, then close it.
         for n in reversed(nodes):
             close = getattr(n, "close", None)
-            if callable(close):
-                counts = close()
-                if isinstance(counts, dict):
-                    result.counts = counts
-            n.destroy_node()
-        rclpy.try_shutdown(context=ctx)
+            if callable(close) and n is not nodes[0]:
+                close()
+        if nodes:
+            _drain(nodes[0])
+            result.counts = nodes[0].close()
+        executor.shutdown(timeout_sec=2)
         if spin_thread is not None:
             spin_thread.join(timeout=5)
+        for n in nodes:
+            n.destroy_node()
+        rclpy.try_shutdown(context=ctx)
     result.wall_time = time.monotonic() - wall0
     return result
+
+
+READY_NODES = ("target_estimator", "capture_time", "planner", "dynamics_sim")
+
+
+def _wait_ready(monitor: _Monitor, timeout: float) -> None:
+    """Wait until every node has published a status and the planner reports 'ready'."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        st = monitor.statuses
+        planner = st.get("planner", {})
+        if planner.get("level") == 2:
+            raise RuntimeError(f"planner failed to start: {planner.get('message')}")
+        if all(n in st for n in READY_NODES) and planner.get("message", "").startswith("ready"):
+            return
+        time.sleep(0.05)
+    missing = [n for n in READY_NODES if n not in monitor.statuses]
+    raise RuntimeError(f"nodes not ready within {timeout:.0f} s (no status from {missing}; planner: "
+                       f"{monitor.statuses.get('planner', {}).get('message')})")
+
+
+def _drain(recorder: Any, quiet_s: float = 0.5, timeout: float = 20.0) -> None:
+    """Wait until the recorder has taken every message in flight: its receive counts stay the
+    same for ``quiet_s`` (bounded by ``timeout``)."""
+    deadline = time.monotonic() + timeout
+    last, since = None, time.monotonic()
+    while time.monotonic() < deadline:
+        counts = dict(recorder.received_counts)
+        if counts != last:
+            last, since = counts, time.monotonic()
+        elif time.monotonic() - since >= quiet_s:
+            return
+        time.sleep(0.05)
 
 
 def _wait_for_graph(recorder: Any, monitor: Any, timeout: float) -> None:

@@ -1,0 +1,171 @@
+"""A long-lived capture planner: the OCP and its sample workers built once, warm-started replans.
+
+What the planner node (and anything else that replans repeatedly) calls: ``CapturePlanner.plan``
+turns the current boundary (joint angles and base pose at t0, grasp point and horizon t_f - t0)
+into a ``plan.Plan`` — the nominal minimum-reaction-torque OCP (Sec. 5.2), and with
+``planner.samples`` > 0 the expected trajectory over the uncertain boundaries (Sec. 4, Eq. 18-20)
+— using ``sampling.build_plan``.  The nominal solve is warm started from the previous plan's
+nominal when there is one (the prediction moves little between replans), with all IK branches as
+the fallback.
+"""
+
+from __future__ import annotations
+
+import atexit
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .config import Scenario
+from .dynamics import FreeFloatingDynamics, dynamics_from_scenario
+from .ocp import CaptureOCP, OCPResult, ocp_from_scenario
+from .plan import CaptureInfo, Plan
+from .sampling import SampleSolver, build_plan
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    """Boundary of one plan: joint angles at t0 [rad], grasp point in world [m], horizon
+    t_f - t0 [s], base pose at t0 (planar [x, y, yaw]), grasp point velocity at t_f [m/s]."""
+
+    theta0: np.ndarray
+    grasp_position: np.ndarray
+    horizon: float
+    base_pose0: np.ndarray | None = None
+    grasp_velocity: np.ndarray | None = None
+    cos_beta: float = math.nan
+
+
+class CapturePlanner:
+    """Builds the OCP (and the sample worker processes) once; ``plan`` is then cheap to call."""
+
+    def __init__(self, scenario: Scenario, dynamics: FreeFloatingDynamics | None = None) -> None:
+        self.scenario = scenario
+        self.dyn = dynamics or dynamics_from_scenario(scenario)
+        self.ocp: CaptureOCP = ocp_from_scenario(scenario, self.dyn)
+        self.samples = int(scenario["planner.samples"])
+        self.sampler = str(scenario["planner.sampler"])
+        workers = int(scenario["planner.workers"]) if self.samples > 0 else 1
+        self.solver = SampleSolver(self.ocp, workers)
+        self._previous: OCPResult | None = None
+        # Build both IPOPT instances (cold and warm-start options) now, not in the first replan.
+        self.ocp._solver(False)
+        self.ocp._solver(True)
+
+    def close(self) -> None:
+        """Stop the worker processes."""
+        self.solver.close()
+
+    def nominal(self, request: PlanRequest) -> OCPResult:
+        """Nominal OCP: warm start from the previous nominal, else (or on failure) every IK branch."""
+        pose0 = request.base_pose0
+        if self._previous is not None and self._previous.ok:
+            warm = self.ocp.solve(request.theta0, request.grasp_position, request.horizon, pose0,
+                                  guess=self._previous)
+            if warm.ok:
+                return warm
+        best, _ = self.ocp.solve_branches(request.theta0, request.grasp_position, request.horizon,
+                                          pose0)
+        return best
+
+    def plan(self, request: PlanRequest) -> Plan:
+        """The plan for one boundary (status in ``plan.summary.status``; never raises for an
+        infeasible request)."""
+        s = self.scenario
+        r = np.asarray(request.grasp_position, float)
+        v = np.zeros(3) if request.grasp_velocity is None else np.asarray(request.grasp_velocity)
+        capture = CaptureInfo(t_f=float(request.horizon), grasp_position=r.tolist(),
+                              grasp_velocity=v.tolist(), cos_beta=float(request.cos_beta))
+        nominal = self.nominal(request)
+        if nominal.ok:
+            self._previous = nominal
+        return build_plan(self.ocp, request.theta0, r, request.horizon, capture,
+                          base_pose0=request.base_pose0, samples=self.samples,
+                          sampler=self.sampler, seed=int(s["planner.seed"]),
+                          sigma_initial=s["planner.sigma_initial"],
+                          sigma_final=s["planner.sigma_final"], workers=self.solver.workers,
+                          solver=self.solver, nominal=nominal)
+
+
+def _serve(scenario: Scenario, conn: Any) -> None:
+    """Body of the planning process: build once, then answer PlanRequests until None."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent owns Ctrl-C and stops us
+    try:
+        planner = CapturePlanner(scenario)
+        conn.send(("ready", None))
+    except Exception as exc:
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+        return
+    try:
+        while True:
+            request = conn.recv()
+            if request is None:
+                break
+            try:
+                plan = planner.plan(request)
+                plan.extra = {}  # solver internals stay here
+                conn.send(("plan", plan))
+            except Exception as exc:
+                conn.send(("error", f"{type(exc).__name__}: {exc}"))
+    except (EOFError, KeyboardInterrupt):
+        pass
+    finally:
+        planner.close()
+
+
+class PlannerProcess:
+    """A ``CapturePlanner`` in a process of its own (spawned, so it forks its sample workers from
+    a single-threaded parent): planning then neither competes for the GIL of a ROS node nor forks
+    a process that runs DDS threads.  ``plan`` blocks the calling thread (not the GIL) until the
+    answer comes back."""
+
+    def __init__(self, scenario: Scenario, start_timeout: float = 120.0) -> None:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        # Not a daemon: it forks its own sample workers.  close() (or atexit) stops it.
+        self._proc = ctx.Process(target=_serve, args=(scenario, child), name="capture-planner")
+        self._proc.start()
+        child.close()
+        atexit.register(self.close)
+        if not self._conn.poll(start_timeout):
+            self.close()
+            raise RuntimeError(f"planning process did not start within {start_timeout:.0f} s")
+        try:
+            kind, payload = self._conn.recv()
+        except EOFError:
+            kind, payload = "error", f"exited with code {self._proc.exitcode}"
+        if kind != "ready":
+            self.close()
+            raise RuntimeError(f"planning process failed to start: {payload}")
+
+    def plan(self, request: PlanRequest, timeout: float = 600.0) -> Plan:
+        if not self._proc.is_alive():
+            raise RuntimeError("planning process is not running")
+        self._conn.send(request)
+        if not self._conn.poll(timeout):
+            raise TimeoutError(f"no plan within {timeout:.0f} s")
+        try:
+            kind, payload = self._conn.recv()
+        except EOFError:
+            raise RuntimeError(f"planning process exited (code {self._proc.exitcode})") from None
+        if kind != "plan":
+            raise RuntimeError(f"planning failed: {payload}")
+        return payload
+
+    def close(self) -> None:
+        if not self._proc.is_alive():
+            return
+        try:
+            self._conn.send(None)
+        except (OSError, ValueError):
+            pass
+        self._proc.join(timeout=5.0)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(timeout=5.0)
