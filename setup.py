@@ -9,7 +9,8 @@ package_name = "capture_planner"
 setup(
     name=package_name,
     version="0.1.0",
-    packages=find_packages(include=["capture_planner", "capture_planner.*", "capture_msgs_py", "capture_msgs_py.*"]),
+    packages=find_packages(include=["capture_planner", "capture_planner.*", "capture_msgs_py",
+                                    "capture_msgs_py.*"]),
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),

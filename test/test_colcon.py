@@ -45,7 +45,7 @@ def test_layout(install: Path) -> None:
     assert (share / "capture_planner" / "urdf" / "paper_planar_arm.urdf").is_file()
 
 
-def test_every_node_starts_from_the_install(install: Path, ros_context, wait_for) -> None:  # noqa: ANN001
+def test_every_node_starts_from_the_install(install: Path, ros_context, wait_for) -> None:
     from rclpy.node import Node
 
     prefix = install / "capture_planner"
