@@ -1,18 +1,24 @@
-"""Planner benchmark (run by hand; prints medians and ratios, no assertions).
+"""Planner benchmark against the goals of issue 4 (run by hand; prints medians and ratios, no
+assertions).
 
-    PYTHONPATH=. .venv/bin/python bench/bench_planner.py [config]
+    PYTHONPATH=. .venv/bin/python bench/bench_planner.py [config] [--repeat R]
 
 1. Nominal paper OCP (cube base, N = 20 Hermite-Simpson intervals: tip error of the re-simulated
-   torques 0.07 mm), median per warm-started solve over boundary perturbations of 2 cm.
-2. The paper's 1000-sample Metropolis-Hastings plan on 2 worker processes.
-3. Sigma points (9 solves) and scrambled Sobol (16/32) against a 1024-sample QMC reference and
-   against the MH plan's own error: RMS difference of theta*(t) [rad].
-Every time is also given as the ratio to the paper's 73 min for 1000 samples.
+   torques 0.07 mm), median per warm-started solve over 100 boundary perturbations of 2 cm.
+   Goal <= 20 ms.
+2. The paper's 1000-sample Metropolis-Hastings plan on 2 worker processes (rejections solved once),
+   median wall time of R runs.  Goal <= 10 s.
+3. Sigma points (9 solves) and scrambled Sobol (16/32) against a 1024-sample QMC reference: RMS
+   difference of theta*(t) [rad], to be no worse than the MH plan's, median wall time of R runs
+   (including the inverse dynamics / base path of x* and the process-pool round trips).
+   Goal <= 0.5 s.
+Every figure is printed with its ratio to the goal and to the paper's 73 min for 1000 samples (per
+solve: 73 min / 1000).  The machine is shared: figures scatter +-25-50 %, compare medians.
 """
 
 from __future__ import annotations
 
-import sys
+import argparse
 import time
 from pathlib import Path
 
@@ -24,14 +30,32 @@ from capture_planner.core.ocp import CaptureOCP, OCPSettings
 from capture_planner.core.sampling import BoundaryDistribution, SampleSolver, stochastic_plan
 
 ROOT = Path(__file__).resolve().parents[1]
-PAPER_S = 73 * 60.0
+PAPER_S = 73 * 60.0  # the paper's wall time for the 1000-sample plan
+GOAL_SOLVE_S = 0.020
+GOAL_MH_S = 10.0
+GOAL_BEST_S = 0.5
+
+
+def line(label: str, median: float, goal: float, paper: float, extra: str = "",
+         accurate: bool = True) -> None:
+    met = "MET" if median <= goal and accurate else "NOT MET"
+    print(f"   {label:28s} median {median:8.4f} s  goal {goal:g} s ({median / goal:5.2f} of goal, "
+          f"{met})  paper {paper:g} s / this = {paper / median:8.0f}x{extra}")
 
 
 def main() -> int:
-    cfg = sys.argv[1] if len(sys.argv) > 1 else str(ROOT / "config" / "paper_cube_base.yaml")
-    s = load_scenario(cfg)
+    ap = argparse.ArgumentParser()
+    ap.add_argument("config", nargs="?", default=str(ROOT / "config" / "paper_cube_base.yaml"))
+    ap.add_argument("--repeat", type=int, default=3, help="runs per sampled plan (median)")
+    a = ap.parse_args()
+    s = load_scenario(a.config)
     d = dynamics_from_scenario(s)
-    ocp = CaptureOCP(d, OCPSettings(intervals=s["planner.intervals"], tolerance=s["planner.tolerance"]))
+    t = time.perf_counter()
+    ocp = CaptureOCP(d, OCPSettings(intervals=s["planner.intervals"],
+                                    tolerance=s["planner.tolerance"]))
+    ocp._solver(False)
+    ocp._solver(True)
+    print(f"build (N = {ocp.N}, tol {ocp.settings.tolerance:g}): {time.perf_counter() - t:.2f} s")
     theta0 = np.asarray(s["initial.joint_positions"], float)
     pose0 = np.zeros(3)
     r_ef = np.array([2.22, 1.0])
@@ -39,41 +63,63 @@ def main() -> int:
     t = time.perf_counter()
     nominal, _ = ocp.solve_branches(theta0, r_ef, t_f, pose0)
     print(f"nominal (all IK branches, cold): {time.perf_counter() - t:.3f} s, J = {nominal.cost:.4f}")
+
+    print("1. warm-started solve of the nominal OCP (100 perturbations of 2 cm / 0.01 rad):")
     rng = np.random.default_rng(0)
-    times, iters = [], []
+    times, iters, n_ok = [], [], 0
     for _ in range(100):
         th = theta0 + rng.normal(0, 0.01, 2)
         rf = r_ef + rng.normal(0, 0.02, 2)
         r = ocp.solve(th, rf, t_f, pose0, guess=nominal)
         if r.ok:
+            n_ok += 1
             times.append(r.solve_time)
             iters.append(r.iterations)
-    med = float(np.median(times))
-    print(f"1. warm solve (N = {ocp.N}, tol {ocp.settings.tolerance:g}): median {1e3 * med:.1f} ms, "
-          f"iterations median {np.median(iters):.0f} max {max(iters)} ({len(times)} feasible of 100)")
+    line("warm solve", float(np.median(times)), GOAL_SOLVE_S, PAPER_S / 1000,
+         f"\n   iterations median {np.median(iters):.0f} max {max(iters)}, {n_ok} feasible of 100")
+
     r_e0 = ocp.kin.position_fixed_base(theta0, pose0)
-    dist = BoundaryDistribution.create(r_e0, r_ef, s["planner.sigma_initial"], s["planner.sigma_final"])
+    dist = BoundaryDistribution.create(r_e0, r_ef, s["planner.sigma_initial"],
+                                       s["planner.sigma_final"])
     with SampleSolver(ocp, workers=2) as solver:
         solver._ensure_pool()
-        runs = {}
-        for name, sampler, n in [("ref qmc 1024", "qmc", 1024), ("mh 1000", "mh", 1000),
-                                 ("sigma", "sigma", 1), ("qmc 16", "qmc", 16), ("qmc 32", "qmc", 32),
-                                 ("mc 64", "mc", 64)]:
-            res = stochastic_plan(ocp, nominal, dist, theta0, pose0, t_f, sampler, n, seed=1,
-                                  solver=solver)
-            runs[name] = res
-        ref = runs["ref qmc 1024"].expected.theta
-        print("2./3. sampled plans (2 worker processes); RMS of theta* - reference (QMC 1024) [rad]:")
-        for name, res in runs.items():
-            rms = float(np.sqrt(np.mean((res.expected.theta - ref) ** 2)))
-            print(f"   {name:13s} wall {res.wall_time:7.3f} s  solves {res.solves:4d}  failed "
-                  f"{res.expected.n_failed:4d}  RMS {rms:.2e}  vs paper 73 min: "
-                  f"{PAPER_S / res.wall_time:8.0f}x")
-        mh = runs["mh 1000"]
-        print(f"   MH acceptance {mh.samples.info['acceptance_rate']:.2f}, ESS min "
-              f"{mh.samples.info['ess_min']:.0f}, distinct states {mh.samples.info['distinct']}")
+        ref = stochastic_plan(ocp, nominal, dist, theta0, pose0, t_f, "qmc", 1024, seed=1,
+                              solver=solver)
+        ref_th = ref.expected.theta
+        print(f"reference QMC 1024: wall {ref.wall_time:.2f} s, {ref.expected.n_failed} infeasible")
+        runs: dict[str, list] = {}
+        for name, sampler, n, reps in [("mh 1000", "mh", 1000, a.repeat),
+                                       ("sigma", "sigma", 1, 3 * a.repeat),
+                                       ("qmc 16", "qmc", 16, a.repeat),
+                                       ("qmc 32", "qmc", 32, a.repeat),
+                                       ("mc 64", "mc", 64, a.repeat)]:
+            runs[name] = [stochastic_plan(ocp, nominal, dist, theta0, pose0, t_f, sampler, n,
+                                          seed=1, solver=solver) for _ in range(reps)]
+
+    def rms(res) -> float:
+        return float(np.sqrt(np.mean((res.expected.theta - ref_th) ** 2)))
+
+    print("2./3. sampled plans (2 worker processes); RMS of theta* - reference (QMC 1024) [rad]:")
+    for name, rs in runs.items():
+        walls = [r.wall_time for r in rs]
+        print(f"   {name:9s} wall median {np.median(walls):7.3f} s (min {min(walls):.3f}, max "
+              f"{max(walls):.3f}, {len(rs)} runs)  solves {rs[0].solves:4d}  infeasible "
+              f"{rs[0].expected.n_failed:4d}  RMS {rms(rs[0]):.2e}")
+    mh = runs["mh 1000"]
+    info = mh[0].samples.info
+    print(f"   MH acceptance {info['acceptance_rate']:.2f}, ESS min {info['ess_min']:.0f}, "
+          f"distinct states {info['distinct']}")
+    print("Goals:")
+    line("2. MH 1000 plan", float(np.median([r.wall_time for r in mh])), GOAL_MH_S, PAPER_S)
+    mh_rms = rms(mh[0])
+    for name in ("sigma", "qmc 16", "qmc 32"):
+        rs = runs[name]
+        good = rms(rs[0]) <= mh_rms
+        acc = "as accurate as MH" if good else "LESS accurate than MH"
+        line(f"3. {name}", float(np.median([r.wall_time for r in rs])), GOAL_BEST_S, PAPER_S,
+             f"\n      RMS {rms(rs[0]):.1e} vs MH {mh_rms:.1e}: {acc}", accurate=good)
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(main())

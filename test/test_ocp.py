@@ -91,6 +91,24 @@ def test_warm_start_reproduces_and_follows_boundary(ocp20, nominal):
     assert np.allclose(r2.theta[0], THETA0 + 0.01, atol=1e-9)
 
 
+def test_warm_started_perturbed_solves_are_physical(dyn, ocp20, nominal):
+    """Warm starts (Mehrotra predictor-corrector, yaw-free path constraints, CSE'd derivatives):
+    the torques of perturbed boundaries re-simulated on the full model reach their grasp points."""
+    assert ocp20.yaw_invariant
+    rng = np.random.default_rng(11)
+    for _ in range(2):
+        th0 = THETA0 + rng.normal(0, 0.01, 2)
+        rf = R_EF - 0.02 + rng.normal(0, 0.01, 2)
+        r = ocp20.solve(th0, rf, T_F, guess=nominal)
+        assert r.ok, r.reason
+        assert r.iterations <= 20
+        _, X, _ = simulate_plan(dyn, r.t, r.tau, th0, T_F)
+        q, v = X[-1, :dyn.nq], X[-1, dyn.nq:]
+        _, r_e, v_e, _ = dyn.f_end_effector(q, v)
+        assert np.linalg.norm(np.asarray(r_e).ravel()[:2] - rf) < 1e-3
+        assert np.linalg.norm(np.asarray(v_e).ravel()[:2]) < 1e-3
+
+
 ROTOR_URDF = """<?xml version="1.0"?>
 <robot name="rotor">
   <link name="base_link"><inertial><origin xyz="0 0 0"/><mass value="100"/>

@@ -130,3 +130,26 @@ def test_mh_repeated_states_are_solved_once(setup):
     assert res.status == "ok"
     assert res.solves == res.samples.info["distinct"] <= 12
     assert len(res.solutions) == 12
+
+
+def test_base_path_quadrature_matches_ode_integration(setup):
+    """The base path of evaluate_trajectory (yaw by Gauss-Legendre quadrature of the zero-momentum
+    base rate, translation from the fixed system COM) equals integrating the full model's
+    zero-momentum base velocity as an ODE (the fallback path), from a non-zero initial pose."""
+    d, ocp, theta0, r_ef, nominal = setup
+    pose0 = np.array([0.1, -0.2, 0.3])
+    args = (nominal.t, nominal.theta, nominal.theta_dot, nominal.theta_ddot, pose0)
+    fast = evaluate_trajectory(ocp, *args)
+    ocp.yaw_invariant = False
+    try:
+        ode = evaluate_trajectory(ocp, *args)
+    finally:
+        ocp.yaw_invariant = True
+    assert np.allclose(fast.base_pose, ode.base_pose, atol=1e-7)
+    assert np.allclose(fast.tau, ode.tau, atol=1e-8)
+    assert np.allclose(fast.end_effector, ode.end_effector, atol=1e-7)
+    assert fast.cost == pytest.approx(ode.cost, rel=1e-8)
+    # the system COM does not move along the evaluated path
+    com = np.array([np.asarray(d.f_com(np.r_[p, th])).ravel() for p, th in
+                    zip(fast.base_pose, nominal.theta, strict=True)])
+    assert np.max(np.abs(com - com[0])) < 1e-9

@@ -18,6 +18,7 @@ entry given with them is ignored.
 from __future__ import annotations
 
 import itertools
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -25,6 +26,7 @@ import casadi as ca
 import numpy as np
 
 from .dynamics import FreeFloatingDynamics
+from .numeric import FastFunction
 
 
 @dataclass(frozen=True)
@@ -82,6 +84,16 @@ class ArmKinematics:
             rng = np.random.default_rng(0)
             seeds = self.lower + rng.random((max_seeds, self.n)) * (self.upper - self.lower)
         self.seeds = seeds
+        self._mapped: dict[tuple[str, int, int], FastFunction] = {}
+
+    def _map(self, step: ca.Function, k: int) -> FastFunction:
+        """``step.map(k)`` behind a buffer-interface wrapper (~1 us per call instead of ~50 us
+        through DM conversions), cached per thread (the wrappers are not thread-safe)."""
+        key = (step.name() + str(id(step)), k, threading.get_ident())
+        f = self._mapped.get(key)
+        if f is None:
+            f = self._mapped[key] = FastFunction(step.map(k))
+        return f
 
     @staticmethod
     def _newton_step(theta: ca.SX, r: ca.SX, target: ca.SX, params: list[ca.SX]) -> ca.Function:
@@ -108,19 +120,19 @@ class ArmKinematics:
     def _solve(self, step: ca.Function, target: np.ndarray, params: list[np.ndarray],
                seeds: np.ndarray, iterations: int = 40, tol: float = 1e-10) -> list[IKSolution]:
         k = len(seeds)
-        fmap = step.map(k)
-        th = seeds.T.copy()
+        fmap = self._map(step, k)
+        th = np.asarray(seeds, float).T.copy()
         tgt = np.repeat(np.asarray(target, float)[:self.dim, None], k, axis=1)
         pars = [np.repeat(np.atleast_1d(np.asarray(p, float))[:, None], k, axis=1) for p in params]
         res = np.full(k, np.inf)
         for _ in range(iterations):
             th_new, r = fmap(th, tgt, *pars)
-            res = np.asarray(r).ravel()
-            th = np.asarray(th_new)
+            res = np.ravel(r)
+            th = th_new.reshape(self.n, k)
             if np.all(res < tol):
                 break
         _, r = fmap(th, tgt, *pars)
-        res = np.asarray(r).ravel()
+        res = np.ravel(r)
         out: list[IKSolution] = []
         for j in range(k):
             t = _wrap(th[:, j])

@@ -24,6 +24,12 @@ Transcription (see /work/shared/notes/planning-speed.md):
   is a linear function of a decision variable squared, integrated with Simpson's rule.
 * Torques are declared piecewise linear between the knots (``tau_interpolation = "linear"``).
 
+Speed (bench/bench_planner.py): the path constraints are built at yaw = 0 (rotation invariance,
+checked numerically), the derivative functions IPOPT calls are CasADi's own after common-
+subexpression elimination (Hessian 190 k -> 61 k SX instructions at N = 20), and warm starts use
+Mehrotra's predictor-corrector with the adaptive barrier (9 iterations median instead of 14, and no
+feasible sample lost to the warm-start iteration limit).
+
 The boundary data, the initial base pose and the horizon are NLP *parameters*: one solver object
 is built per (model, intervals) and reused for every boundary sample (warm started).
 The spatial (free root joint) case is refused with NotImplementedError.
@@ -32,6 +38,7 @@ The spatial (free root joint) case is refused with NotImplementedError.
 from __future__ import annotations
 
 import math
+import threading
 import time
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -42,6 +49,7 @@ import numpy as np
 from .config import Scenario
 from .dynamics import FreeFloatingDynamics
 from .kinematics import ArmKinematics
+from .numeric import FastFunction
 
 
 @dataclass(frozen=True)
@@ -53,7 +61,7 @@ class OCPSettings:
     max_iterations: int = 300
     print_level: int = 0
     linear_solver: str = "mumps"
-    warm_max_iterations: int = 40  # warm starts converge in < 30; beyond this: (near) infeasible
+    warm_max_iterations: int = 30  # warm starts converge in <= 18 (300 samples); beyond: infeasible
     reach_attitude_margin: float = 0.02  # [rad] attitudes around the predicted one tried for reach
 
     @classmethod
@@ -127,6 +135,8 @@ class CaptureOCP:
         self._build_reduced()
         self._build_nlp()
         self._solvers: dict[bool, Any] = {}
+        self._deriv: dict[str, ca.Function] | None = None
+        self._fast: dict[int, tuple[FastFunction, FastFunction, FastFunction]] = {}
 
     # ------------------------------------------------------------------ reduced model
     def _build_reduced(self) -> None:
@@ -161,6 +171,28 @@ class CaptureOCP:
         Lw = ca.jacobian(L, w)
         self.f_w = ca.Function("base_rate", [yaw, th, dth],
                                [ca.substitute(-L / Lw, w, 0)])
+        # Path constraints of the NLP at yaw = 0: with no external force the reduced dynamics and
+        # the angular momentum are invariant under a rotation of the whole system, so they do not
+        # depend on the base yaw; dropping it folds the rotation terms (Hessian 45 % smaller).
+        # The invariance is checked numerically (else the yaw-dependent form is kept).
+        Q0 = ca.cse(ca.vertcat(ca.substitute(Mred @ acc + cred, yaw, 0), ca.substitute(L, yaw, 0)))
+        self.f_path = ca.Function("path_constraints", [yaw, th, w, dth, acc], [Q0])
+        self.yaw_invariant = self._check_yaw_invariance()
+        if not self.yaw_invariant:
+            self.f_path = ca.Function("path_constraints", [yaw, th, w, dth, acc],
+                                      [ca.vertcat(Mred @ acc + cred, L)])
+
+    def _check_yaw_invariance(self) -> bool:
+        rng = np.random.default_rng(7)
+        n = self.n
+        for _ in range(4):
+            a = [rng.uniform(-3, 3), rng.uniform(self.kin.lower, self.kin.upper), rng.normal(),
+                 rng.normal(size=n), rng.normal(size=n + 1)]
+            ref = np.r_[np.asarray(self.f_dyn(*a)).ravel(), float(self.f_L(*a[:4]))]
+            got = np.asarray(self.f_path(*a)).ravel()
+            if not np.allclose(got, ref, rtol=1e-10, atol=1e-10 * (1 + np.max(np.abs(ref)))):
+                return False
+        return True
 
     # ------------------------------------------------------------------ NLP
     def _build_nlp(self) -> None:
@@ -182,12 +214,11 @@ class CaptureOCP:
 
         g: list[ca.SX] = []
         # path: algebraic constraints at every knot (mapped for compact expression graphs)
-        fdyn = self.f_dyn.map(K)
-        fL = self.f_L.map(K)
+        fpath = self.f_path.map(K)
         acc = ca.vertcat(alpha, ddth)
-        Q = fdyn(yaw, th, w, dth, acc)
-        g.append(ca.vec(Q - ca.vertcat(ca.SX.zeros(1, K), tau)))
-        g.append(ca.vec(fL(yaw, th, w, dth)))
+        QL = fpath(yaw, th, w, dth, acc)
+        g.append(ca.vec(QL[:n + 1, :] - ca.vertcat(ca.SX.zeros(1, K), tau)))
+        g.append(ca.vec(QL[n + 1, :]))
         # separated Hermite-Simpson for the collocated states y with derivatives yd
         ys = ca.vertcat(yaw, th, dth)
         yds = ca.vertcat(w, dth, ddth)
@@ -205,7 +236,7 @@ class CaptureOCP:
         g.append(dth[:, -1])
         r_f = self.kin.f_ee_fixed_com(th[:, -1], yaw[-1], rc)
         g.append(r_f - ref)
-        G = ca.vertcat(*g)
+        G = ca.cse(ca.vertcat(*g))
         # cost: Simpson's rule of (I0 * alpha)^2  (tau_r about the base COM, planar, Eq. 13-14)
         tr2 = (self.I0 * alpha) ** 2
         J = ca.sum2(h / 6 * (tr2[:, i0] + 4 * tr2[:, im] + tr2[:, i1]))
@@ -238,11 +269,33 @@ class CaptureOCP:
         if warm:
             ipopt.update({"warm_start_init_point": "yes", "warm_start_bound_push": 1e-3,
                           "warm_start_mult_bound_push": 1e-3, "warm_start_slack_bound_push": 1e-3,
-                          "mu_init": 1e-5})
-        opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False, "record_time": True}
+                          "mu_init": 1e-5,
+                          # Mehrotra predictor-corrector with the adaptive barrier: on 2 cm
+                          # boundary perturbations 9 iterations median / 15 max instead of 14 / 74
+                          # (with the monotone strategy some feasible samples ran into the
+                          # warm-start iteration limit and were reported infeasible); same optima
+                          "mehrotra_algorithm": "yes", "mu_strategy": "adaptive"})
+        opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False, "record_time": True,
+                **self._derivatives()}
         solver = ca.nlpsol("capture_ocp", "ipopt", self.nlp, opts)
         self._solvers[warm] = solver
         return solver
+
+    def _derivatives(self) -> dict[str, ca.Function]:
+        """The derivative functions IPOPT calls (Lagrangian Hessian, constraint Jacobian, cost
+        gradient): CasADi's own, rebuilt after common-subexpression elimination (the SX
+        virtual machine then runs ~20 % fewer instructions); shared by both solvers."""
+        if self._deriv is None:
+            base = ca.nlpsol("capture_ocp_oracle", "ipopt", self.nlp, {"ipopt": {"sb": "yes"}})
+            out: dict[str, ca.Function] = {}
+            for key, name in (("hess_lag", "nlp_hess_l"), ("jac_g", "nlp_jac_g"),
+                              ("grad_f", "nlp_grad_f")):
+                f = base.get_function(name)
+                args = [ca.SX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
+                res = [ca.cse(r) for r in f.call(args)]
+                out[key] = ca.Function(name, args, res, f.name_in(), f.name_out())
+            self._deriv = out
+        return self._deriv
 
     # ------------------------------------------------------------------ guesses
     def initial_guess(self, theta0: np.ndarray, theta_f: np.ndarray, horizon: float,
@@ -322,16 +375,28 @@ class CaptureOCP:
         res.solve_time = time.perf_counter() - t_start
         return res
 
+    def _fast_maps(self) -> tuple[FastFunction, FastFunction, FastFunction]:
+        """f_com, f_com mapped over the knots, f_vt mapped over the knots (buffer interface),
+        one set per thread."""
+        key = threading.get_ident()
+        fs = self._fast.get(key)
+        if fs is None:
+            fs = self._fast[key] = (FastFunction(self.dyn.f_com),
+                                    FastFunction(self.dyn.f_com.map(self.K)),
+                                    FastFunction(self.f_vt.map(self.K)))
+        return fs
+
     def _result(self, sol: dict, stats: dict, p: np.ndarray, horizon: float) -> OCPResult:
         n, K = self.n, self.K
         wv = np.asarray(sol["x"]).ravel()
         Z = wv.reshape(K, self.nz).T
         yaw, th, w = Z[0], Z[1:1 + n], Z[1 + n]
         dth, alpha, ddth, tau = Z[2 + n:2 + 2 * n], Z[2 + 2 * n], Z[3 + 2 * n:3 + 3 * n], Z[3 + 3 * n:]
-        rc = np.asarray(self.dyn.f_com(np.r_[p[2 * n:2 * n + 3], p[:n]])).ravel()
-        g_com = np.asarray(self.kin.dyn.f_com.map(K)(np.vstack([np.zeros((2, K)), yaw, th]))).T
+        f_com, f_com_k, f_vt_k = self._fast_maps()
+        rc = f_com(np.r_[p[2 * n:2 * n + 3], p[:n]])[0].ravel()
+        g_com = f_com_k(np.vstack([np.zeros((2, K)), yaw, th]))[0].T
         base_xy = rc[None, :2] - g_com[:, :2]
-        vt = np.asarray(self.f_vt.map(K)(yaw, th, w, dth)).T
+        vt = f_vt_k(yaw, th, w, dth)[0].T
         q = np.column_stack([base_xy, yaw, th.T])
         v = np.column_stack([vt, w, dth.T])
         dv = np.column_stack([np.zeros((K, 2)), alpha, ddth.T])  # base x, y accel. not computed

@@ -386,38 +386,58 @@ class TrajectoryEvaluation:
 
 
 def evaluate_trajectory(ocp: CaptureOCP, t: np.ndarray, theta: np.ndarray, theta_dot: np.ndarray,
-                        theta_ddot: np.ndarray, base_pose0: np.ndarray) -> TrajectoryEvaluation:
-    """Base path by integrating the zero-momentum base velocity along the (cubic Hermite) joint
-    path; base angular acceleration and torques from the reduced dynamics M~ a + c~ = [0; tau]."""
+                        theta_ddot: np.ndarray, base_pose0: np.ndarray,
+                        nodes: int = 8) -> TrajectoryEvaluation:
+    """Base path along the (cubic Hermite) joint path, base angular acceleration and torques from
+    the reduced dynamics M~ a + c~ = [0; tau].
+
+    With zero momentum the system COM stays where it is at t0 and the base rate w(theta, dtheta)
+    does not depend on the base yaw (rotation invariance, checked by the OCP), so the base yaw is
+    the quadrature of w along the spline (Gauss-Legendre, ``nodes`` per knot interval, one mapped
+    call) and the base translation follows from the fixed COM; no ODE integration.  Without the
+    invariance the yaw is integrated as an ODE (``solve_ivp``)."""
     d = ocp.dyn
     n = ocp.n
+    t = np.asarray(t, float)
+    theta, theta_dot = np.asarray(theta, float), np.asarray(theta_dot, float)
+    theta_ddot = np.asarray(theta_ddot, float)
+    pose0 = np.asarray(base_pose0, float)
+    K = len(t)
     spline = CubicHermiteSpline(t, theta, theta_dot, axis=0)
     dspline = spline.derivative()
-    f_vb = d.f_base_velocity
+    if getattr(ocp, "yaw_invariant", False):
+        x, wq = np.polynomial.legendre.leggauss(nodes)
+        h = np.diff(t)
+        ts = (t[:-1, None] + h[:, None] * (x[None, :] + 1) / 2).ravel()
+        m = len(ts)
+        wn = np.asarray(ocp.f_w.map(m)(np.zeros((1, m)), spline(ts).T, dspline(ts).T)).reshape(
+            K - 1, nodes)
+        yaw = pose0[2] + np.r_[0.0, np.cumsum(h / 2 * (wn @ wq))]
+        rc = np.asarray(d.f_com(np.r_[pose0, theta[0]])).ravel()
+        g = np.asarray(d.f_com.map(K)(np.vstack([np.zeros((2, K)), yaw, theta.T]))).T
+        pose = np.column_stack([rc[None, :2] - g[:, :2], yaw])
+    else:
+        f_vb = d.f_base_velocity
 
-    def rhs(tt: float, pose: np.ndarray) -> np.ndarray:
-        q = np.r_[pose, spline(tt)]
-        return np.asarray(f_vb(q, dspline(tt), np.zeros(3))).ravel()
+        def rhs(tt: float, pose: np.ndarray) -> np.ndarray:
+            q = np.r_[pose, spline(tt)]
+            return np.asarray(f_vb(q, dspline(tt), np.zeros(3))).ravel()
 
-    sol = solve_ivp(rhs, (t[0], t[-1]), np.asarray(base_pose0, float), t_eval=t, rtol=1e-10,
-                    atol=1e-12, method="DOP853")
-    pose = sol.y.T
-    K = len(t)
-    tau = np.zeros((K, n))
-    alpha = np.zeros(K)
-    ee = np.zeros((K, ocp.kin.dim))
-    for k in range(K):
-        yaw = pose[k, 2]
-        w = float(ocp.f_w(yaw, theta[k], theta_dot[k]))
-        Q0 = np.asarray(ocp.f_dyn(yaw, theta[k], w, theta_dot[k], np.r_[0.0, theta_ddot[k]])).ravel()
-        Q1 = np.asarray(ocp.f_dyn(yaw, theta[k], w, theta_dot[k], np.r_[1.0, theta_ddot[k]])).ravel()
-        alpha[k] = -Q0[0] / (Q1[0] - Q0[0])
-        tau[k] = Q0[1:] + alpha[k] * (Q1[1:] - Q0[1:])
-        ee[k] = ocp.kin.position_fixed_base(theta[k], pose[k])
+        sol = solve_ivp(rhs, (t[0], t[-1]), pose0, t_eval=t, rtol=1e-10, atol=1e-12,
+                        method="DOP853")
+        pose = sol.y.T
+    yaw = pose[:, 2]
+    w = np.asarray(ocp.f_w.map(K)(yaw, theta.T, theta_dot.T)).ravel()
+    fdyn = ocp.f_dyn.map(K)
+    Q0 = np.asarray(fdyn(yaw, theta.T, w, theta_dot.T, np.vstack([np.zeros(K), theta_ddot.T])))
+    Q1 = np.asarray(fdyn(yaw, theta.T, w, theta_dot.T, np.vstack([np.ones(K), theta_ddot.T])))
+    alpha = -Q0[0] / (Q1[0] - Q0[0])  # the base row of M~ a + c~ = 0 is affine in alpha
+    tau = (Q0[1:] + alpha * (Q1[1:] - Q0[1:])).T.reshape(K, n)
+    ee = np.asarray(ocp.kin.f_ee_fixed_base.map(K)(theta.T, pose.T)).T.reshape(K, ocp.kin.dim)
     tau_r = ocp.I0 * alpha
     tr2 = tau_r**2
-    h = t[2] - t[0] if K >= 3 else 0.0
-    cost = float(np.sum(h / 6 * (tr2[0:-1:2] + 4 * tr2[1::2] + tr2[2::2]))) if K >= 3 else 0.0
+    h2 = t[2] - t[0] if K >= 3 else 0.0
+    cost = float(np.sum(h2 / 6 * (tr2[0:-1:2] + 4 * tr2[1::2] + tr2[2::2]))) if K >= 3 else 0.0
     return TrajectoryEvaluation(pose, tau, tau_r, ee, cost)
 
 
