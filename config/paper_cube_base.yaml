@@ -1,6 +1,6 @@
 # The paper's planar scenario (Flores-Abad et al. 2016, Sec. 5) with the base inertia of a solid
-# 1100 kg, 1 m cube (183.33 kg m^2) instead of Table 1's 25 kg m^2: with it the paper's Fig. 5-7 come back
-# (docs/paper_comparison.md).  Otherwise a copy of config/paper_table1.yaml.
+# 1100 kg, 1 m cube (183.33 kg m^2) instead of Table 1's 25 kg m^2: with it the paper's Fig. 5-7 come
+# back (docs/paper_comparison.md).  Otherwise the same as config/paper_table1.yaml.
 /**:
   ros__parameters:
     scenario:
@@ -40,23 +40,33 @@
       horizon: 12.0
       direction: away
       coarse_step: 0.05
+      t_f_tolerance: 0.005       # republish (and so replan) when t_f moves by 5 ms before t0
       reach_margin: 0.005        # the paper's grasp point [2.22, 1.0] lies 1.99 m from joint 1 (reach 2.0 m)
     planner:
-      intervals: 20  # 0.1 mm tip accuracy (bench/bench_planner.py)
+      intervals: 20             # 0.1 mm tip accuracy (bench/bench_planner.py)
       tolerance: 1.0e-6
-      max_iterations: 300
-      samples: 0
-      sampler: qmc
+      max_iterations: 150
+      samples: 9                # the stochastic plan of Sec. 4 (Eq. 18-20) ...
+      sampler: sigma            # ... from 2d+1 = 9 sigma points (as accurate as 1000 MH samples)
       seed: 0
       sigma_initial: [0.02, 0.02]
       sigma_final: [0.02, 0.02]
       workers: 2
+      replan_tolerance: 0.003   # replan while the estimate improves before t0 (3 mm)
     sim:
       rate: 200.0
-      real_time_factor: 20.0
-      observation_time: 20.0     # the estimator observes the target for 20 s before t0 (1 s wall at 20x)
+      real_time_factor: 5.0      # the simulator alone runs > 20x (bench/bench_suite.py); 5x leaves the other nodes their share of the GIL
+      observation_time: 30.0     # observe the target for 30 s before t0 (6 s wall at 5x)
       sensor_noise: 0.02
       kp: [40.0, 40.0]
       kd: [12.0, 12.0]
       capture_tolerance: 0.01
       timeout: 30.0
+    estimator:
+      position_noise: 0.02
+      angle_noise: 0.01
+      process_noise: 1.0e-10     # the target is torque-free (Sec. 2.3): almost no process noise
+      angular_process_noise: 1.0e-10
+      converged_angular_velocity_std: 5.0e-4   # 20 s of prediction: 0.01 rad, 5 mm at the grasp point
+      outlier_sigma: 5.0
+      converged_position_std: 0.01

@@ -78,7 +78,9 @@ class Harness:
     def __init__(self, ctx: Context) -> None:
         overrides = [Parameter(k, value=v) for k, v in read_parameter_file(PAPER).items()]
         overrides += [Parameter("config_file", value=str(PAPER)),
-                      Parameter("use_sim_time", value=True)]
+                      Parameter("use_sim_time", value=True),
+                      # search on every estimate (the tests send several at one stamp)
+                      Parameter("capture.prediction_period", value=0.0)]
         self.node = CaptureTime(context=ctx, parameter_overrides=overrides)
         self.io = Node("capture_time_test_io", context=ctx)
         self.clock_pub = self.io.create_publisher(TOPICS[CLOCK].msg_type, CLOCK, TOPICS[CLOCK].qos)

@@ -57,7 +57,10 @@ class Harness:
     def __init__(self, ctx: Context) -> None:
         overrides = [Parameter(k, value=v) for k, v in read_parameter_file(PAPER).items()]
         overrides += [Parameter("config_file", value=str(PAPER)),
-                      Parameter("use_sim_time", value=True)]
+                      Parameter("use_sim_time", value=True),
+                      # node mechanics on a short feed: looser convergence, 2 s staleness
+                      Parameter("estimator.converged_angular_velocity_std", value=0.01),
+                      Parameter("estimator.stale_timeout", value=2.0)]
         self.node = TargetEstimator(context=ctx, parameter_overrides=overrides)
         self.io = Node("estimator_test_io", context=ctx)
         self.clock_pub = self.io.create_publisher(TOPICS[CLOCK].msg_type, CLOCK, TOPICS[CLOCK].qos)
@@ -209,7 +212,7 @@ def test_bad_input_and_outliers_reported_node_keeps_running(harness: Harness) ->
         ((t, good.position, [0.0, 0.0, 0.0, 3.0]), "bad_quaternion"),
         ((times[-5], good.position, good.orientation), "time_backwards"),
         ((times[-1], good.position, good.orientation), "duplicate"),
-        ((t - 5.0, good.position, good.orientation), "stale"),
+        ((t - 5.0, good.position, good.orientation), "stale"),  # stale_timeout 2 s (harness)
     ]
     for (stamp, pos, quat), status in cases:
         nd = len(harness.diags)

@@ -109,6 +109,8 @@ SCHEMA: tuple[Param, ...] = (
           check=_positive),
     Param("capture.reach_margin", "double", 0.02, "Margin inside the workspace boundary [m].",
           check=_non_negative),
+    Param("capture.prediction_period", "double", 0.5, "Search for the capture time at most this "
+          "often [s, sim time of the estimates].", check=_non_negative),
     Param("capture.t_f_tolerance", "double", 0.02, "Republish the prediction when t_f moves more "
           "than this [s].", check=_positive),
     Param("capture.consistency_tolerance", "double", 0.05, "After the plan is committed: ERROR if "
@@ -164,8 +166,9 @@ SCHEMA: tuple[Param, ...] = (
           "[rad^2/s^3].", check=_positive),
     Param("estimator.converged_angular_velocity_std", "double", 0.01, "Angular velocity std "
           "counted as converged [rad/s].", check=_positive),
-    Param("estimator.stale_timeout", "double", 2.0, "Reject a measurement older than this against "
-          "the node clock [s].", check=_positive),
+    Param("estimator.stale_timeout", "double", 10.0, "Reject a measurement older than this against "
+          "the node clock [s, sim time]; a few wall seconds of processing lag at a high real-time "
+          "factor are not staleness.", check=_positive),
     Param("estimator.outlier_sigma", "double", 5.0, "Reject measurements beyond this many std "
           "(Mahalanobis).", check=_positive),
     Param("estimator.converged_position_std", "double", 0.01, "Position std counted as converged "

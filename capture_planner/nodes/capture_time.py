@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -80,7 +81,12 @@ from capture_planner.core.target import (
     predict,
     quat_to_rot,
 )
-from capture_planner.nodes.common import DiagnosticsPublisher, load_node_scenario, spin_node
+from capture_planner.nodes.common import (
+    DiagnosticsPublisher,
+    create_topic_publisher,
+    load_node_scenario,
+    spin_node,
+)
 
 NODE_NAME = "capture_time"
 
@@ -121,6 +127,10 @@ class CaptureTime(Node):
         self.publish_count = 0
         self.processed = 0
         self.last_level: int | None = None
+        self._last_status_wall = 0.0
+        self._last_search_stamp: float | None = None
+        self.prediction_period = float(self.scenario["capture.prediction_period"]) \
+            if self.scenario is not None else 0.5
         self.last_message = ""
         self.committed_start: float | None = None
         self._lock = threading.Lock()
@@ -130,8 +140,7 @@ class CaptureTime(Node):
         self._idle = threading.Event()
         self._idle.set()
         self._worker: threading.Thread | None = None
-        spec = TOPICS[CAPTURE_PREDICTION]
-        self.prediction_pub = self.create_publisher(spec.msg_type, spec.name, spec.qos)
+        self.prediction_pub = create_topic_publisher(self, CAPTURE_PREDICTION)
         if self.scenario is None:
             return
         s = self.scenario
@@ -277,6 +286,12 @@ class CaptureTime(Node):
             self._status(diagnostics.WARN, "waiting for the estimator to converge",
                          position_std=p_std, angular_velocity_std=w_std)
             return
+        # Estimates come at the measurement rate; the search runs at most every
+        # capture.prediction_period of sim time (a prediction changes slowly).
+        if self._last_search_stamp is not None and \
+                0.0 <= stamp - self._last_search_stamp < self.prediction_period:
+            return
+        self._last_search_stamp = stamp
         t_ref = max(stamp, self.t0_abs)
         state_ref = predict(state, self.props, t_ref - stamp) if t_ref > stamp else state
         com = self.system_com()
@@ -383,9 +398,17 @@ class CaptureTime(Node):
                 "runner_ups": runners, "reason": pred.reason}
 
     def _status(self, level: int, message: str, **values: Any) -> None:
+        """Publish a status when it changes (level or text), else at most twice a second (wall):
+        estimates arrive at the measurement rate times the real-time factor."""
+        changed = (level, message) != (self.last_level, self.last_message)
         self.last_level, self.last_message = level, message
-        if level == diagnostics.ERROR:
-            self.get_logger().warning(message, throttle_duration_sec=1.0)
+        now = time.monotonic()
+        if not changed and now - self._last_status_wall < 0.5:
+            self.diag.set(level, message, **values)  # the heartbeat republishes it
+            return
+        self._last_status_wall = now
+        if level == diagnostics.ERROR and changed:
+            self.get_logger().warning(message)
         self.diag.publish(level, message, **values)
 
 

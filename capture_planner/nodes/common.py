@@ -79,6 +79,41 @@ def scenario_from_parameters(node: Node) -> Scenario:
     return scenario_from_dict(flat, Path(source).resolve() if source else None)
 
 
+def published_counts(node: Node) -> dict[str, int]:
+    """Messages a node has published per topic through ``create_topic_publisher``."""
+    return dict(getattr(node, "_published_counts", {}))
+
+
+class _CountingPublisher:
+    """A publisher that counts what it publishes (per node and topic): the suite checks the bag
+    against these counts (no message lost)."""
+
+    def __init__(self, node: Node, topic: str) -> None:
+        spec = TOPICS[topic]
+        self._publisher = node.create_publisher(spec.msg_type, spec.name, spec.qos)
+        self._counts: dict[str, int] = node.__dict__.setdefault("_published_counts", {})
+        self._counts.setdefault(topic, 0)
+        self._topic = topic
+        self._lock = threading.Lock()
+
+    def publish(self, msg: Any) -> None:
+        with self._lock:
+            self._publisher.publish(msg)
+            self._counts[self._topic] += 1
+
+    def get_subscription_count(self) -> int:
+        return self._publisher.get_subscription_count()
+
+    @property
+    def topic_name(self) -> str:
+        return self._publisher.topic_name
+
+
+def create_topic_publisher(node: Node, topic: str) -> _CountingPublisher:
+    """A publisher for a registry topic (type and QoS from ``capture_msgs_py.TOPICS``)."""
+    return _CountingPublisher(node, topic)
+
+
 class DiagnosticsPublisher:
     """Publishes one node's status on /diagnostics: level, message and key-values.
 
@@ -89,8 +124,7 @@ class DiagnosticsPublisher:
     def __init__(self, node: Node, name: str, heartbeat_s: float = 1.0) -> None:
         self.node = node
         self.name = name
-        spec = TOPICS[DIAGNOSTICS]
-        self.publisher = node.create_publisher(spec.msg_type, spec.name, spec.qos)
+        self.publisher = create_topic_publisher(node, DIAGNOSTICS)
         self.level = diagnostics.OK
         self.message = "starting"
         self.values: dict[str, Any] = {}
@@ -162,5 +196,6 @@ def use_sim_time_override() -> list[Parameter]:
     return [Parameter("use_sim_time", Parameter.Type.BOOL, True)]
 
 
-__all__ = ["DiagnosticsPublisher", "declare_scenario_parameters", "load_node_scenario",
-           "scenario_from_parameters", "spin_node", "use_sim_time_override", "_KIND_TO_PARAM_TYPE"]
+__all__ = ["DiagnosticsPublisher", "create_topic_publisher", "declare_scenario_parameters",
+           "load_node_scenario", "published_counts", "scenario_from_parameters", "spin_node",
+           "use_sim_time_override"]

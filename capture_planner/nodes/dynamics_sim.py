@@ -43,7 +43,12 @@ from capture_msgs_py.topics import (
 )
 from capture_planner.core.target import rot_to_quat
 from capture_planner.core.world import CaptureWorld, JointTrajectoryCommand, TrajectoryError
-from capture_planner.nodes.common import DiagnosticsPublisher, load_node_scenario, spin_node
+from capture_planner.nodes.common import (
+    DiagnosticsPublisher,
+    create_topic_publisher,
+    load_node_scenario,
+    spin_node,
+)
 
 
 class DynamicsSim(Node):
@@ -55,7 +60,7 @@ class DynamicsSim(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("dynamics_sim", **kwargs)
         self.diag = DiagnosticsPublisher(self, "dynamics_sim")
-        self.declare_parameter("publish_rate", 25.0)
+        self.declare_parameter("publish_rate", 10.0)
         self.declare_parameter("autostart", True)
         self.declare_parameter("stop_after_capture", 1.0)
         self.scenario = load_node_scenario(self, self.diag)
@@ -73,14 +78,13 @@ class DynamicsSim(Node):
             self.get_logger().error(f"cannot build the simulation: {exc}")
             return
         self.joint_names = self.world.model.joint_names
-        self.pubs = {name: self.create_publisher(TOPICS[name].msg_type, name, TOPICS[name].qos)
-                     for name in (CLOCK, JOINT_STATES, BASE_ODOM, END_EFFECTOR_POSE,
-                                  BASE_REACTION_WRENCH, TARGET_TRUTH, TARGET_MEASUREMENT)}
+        topics = (CLOCK, JOINT_STATES, BASE_ODOM, END_EFFECTOR_POSE, BASE_REACTION_WRENCH,
+                  TARGET_TRUTH, TARGET_MEASUREMENT)
+        self.pubs = {name: create_topic_publisher(self, name) for name in topics}
         spec = TOPICS[PLANNER_TRAJECTORY]
         self.create_subscription(spec.msg_type, spec.name, self._on_trajectory, spec.qos)
         self.trajectories_accepted = 0
         self.trajectories_rejected = 0
-        self._publish(self.world)  # t = 0 state and clock before anything else
         self.add_on_set_parameters_callback(self._on_parameters)
         if self.get_parameter("autostart").value:
             self.start()
@@ -108,7 +112,7 @@ class DynamicsSim(Node):
                                          positions=data.positions, velocities=data.velocities,
                                          efforts=data.efforts, accelerations=data.accelerations)
             with self._lock:
-                if cmd.start < world.t - 1e-9:
+                if len(cmd.times) > 1 and cmd.start < world.t - 1e-9:
                     raise TrajectoryError(f"trajectory starts at {cmd.start:.3f} s, already past "
                                           f"(sim time {world.t:.3f} s)")
                 world.command(cmd)
@@ -145,7 +149,9 @@ class DynamicsSim(Node):
         t_timeout = world.t0 + s["sim.timeout"]
         stop_after = float(self.get_parameter("stop_after_capture").value)
         reported = False
+        self._publish(world)  # the t = 0 state and clock first
         while not self._stop.is_set() and rclpy.ok(context=self.context):
+            tick = time.monotonic()
             try:
                 with self._lock:
                     for _ in range(steps_per_pub):
@@ -167,10 +173,13 @@ class DynamicsSim(Node):
                                       sim_time=world.t, trajectories=self.trajectories_accepted)
                 self.finished.set()
                 return
-            # Pace: sim time advances rtf times faster than wall time.
-            lag = world.t / rtf - (time.monotonic() - wall0)
-            if lag > 0:
-                self._stop.wait(lag)
+            # Pace: sim time advances rtf times faster than wall time.  When the machine cannot
+            # keep that pace, still rest as long as the tick took (at most half of the GIL and of
+            # a core), so the nodes sharing this process keep up: the run slows down instead of
+            # starving them.
+            now = time.monotonic()
+            lag = world.t / rtf - (now - wall0)
+            self._stop.wait(max(lag, now - tick))
 
     # -- publishing ---------------------------------------------------------------------------------
     def _publish_measurement(self, world: CaptureWorld) -> None:
@@ -217,7 +226,10 @@ class DynamicsSim(Node):
                           captured=o.captured,
                           max_base_attitude_change=world.log.max_base_attitude_change,
                           peak_torque=",".join(f"{x:.4g}" for x in world.log.peak_torque),
-                          max_reaction_torque=world.log.max_reaction_torque)
+                          max_reaction_torque=world.log.max_reaction_torque,
+                          tip_x=float(o.tip_position[0]), tip_y=float(o.tip_position[1]),
+                          tip_z=float(o.tip_position[2]), grasp_x=float(o.grasp_position[0]),
+                          grasp_y=float(o.grasp_position[1]), grasp_z=float(o.grasp_position[2]))
         self.get_logger().info(f"capture at t = {o.time:.3f} s: {text}, relative speed "
                                f"{o.relative_speed:.4f} m/s, cos beta {o.cos_beta:.4f}")
 

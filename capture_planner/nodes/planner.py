@@ -44,7 +44,12 @@ from capture_msgs_py.topics import BASE_ODOM, CAPTURE_PREDICTION, JOINT_STATES, 
 from capture_planner.core.dynamics import dynamics_from_scenario
 from capture_planner.core.plan import Plan
 from capture_planner.core.planning import PlannerProcess, PlanRequest
-from capture_planner.nodes.common import DiagnosticsPublisher, load_node_scenario, spin_node
+from capture_planner.nodes.common import (
+    DiagnosticsPublisher,
+    create_topic_publisher,
+    load_node_scenario,
+    spin_node,
+)
 
 #: A prediction that moves its capture time by more than this counts as new [s].
 TF_TOLERANCE = 0.02
@@ -85,8 +90,7 @@ class Planner(Node):
         self.t0 = float(s["sim.observation_time"])
         self.dyn = dynamics_from_scenario(s)
         self.joint_names = self.dyn.model.joint_names
-        spec = TOPICS[PLANNER_TRAJECTORY]
-        self.pub = self.create_publisher(spec.msg_type, spec.name, spec.qos)
+        self.pub = create_topic_publisher(self, PLANNER_TRAJECTORY)
         for topic, cb in ((CAPTURE_PREDICTION, self._on_prediction), (JOINT_STATES, self._on_joints),
                           (BASE_ODOM, self._on_base)):
             spec = TOPICS[topic]
@@ -189,6 +193,12 @@ class Planner(Node):
                     self._pending = self._pending or pred
                 return
             now = self._now()
+            with self._lock:
+                committed = self._committed_start is not None and now >= self._committed_start
+            if committed:  # a request that waited while the plan started: the plan stands
+                self.diag.publish(diagnostics.OK, "plan committed: late prediction ignored",
+                                  prediction_t_f=pred.t_f)
+                return
             latency = max(s["planner.start_delay"], 1.5 * self._latency)
             start = max(self.t0, now + latency)
             horizon = pred.t_f - start
@@ -208,11 +218,12 @@ class Planner(Node):
                 return
             wall = time.perf_counter() - wall
             done = self._now()
-            self._latency = max(done - now, 0.0)
             self.last_result = result
             if not result.ok:
                 self._fail(result.summary.status, theta0, solve_time_s=wall)
                 return
+            # Latency of successful plans only (a failed solve may run to its iteration limit).
+            self._latency = max(done - now, 0.0)
             # The plan must reach the simulator before its start: keep a quarter of the
             # allowance (at least 50 ms sim) as margin for delivery.
             if done >= start - max(0.05, 0.25 * latency):

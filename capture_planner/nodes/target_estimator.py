@@ -36,7 +36,12 @@ from capture_msgs_py.frames import TARGET, WORLD
 from capture_msgs_py.topics import TARGET_MEASUREMENT, TARGET_STATE
 from capture_planner.core import estimator as ekf
 from capture_planner.core.target import TargetProperties, TargetValidationError, quat_to_rot
-from capture_planner.nodes.common import DiagnosticsPublisher, load_node_scenario, spin_node
+from capture_planner.nodes.common import (
+    DiagnosticsPublisher,
+    create_topic_publisher,
+    load_node_scenario,
+    spin_node,
+)
 
 NODE_NAME = "target_estimator"
 
@@ -59,7 +64,7 @@ class TargetEstimator(Node):
             self, "estimator.converged_angular_velocity_std", 0.01,
             "Angular velocity std counted as converged [rad/s]."))
         self.stale_timeout = float(_declare(
-            self, "estimator.stale_timeout", 2.0,
+            self, "estimator.stale_timeout", 10.0,
             "Reject measurements older than this against the node clock [s]."))
         self.angular_process_noise = float(_declare(
             self, "estimator.angular_process_noise", 1e-6,
@@ -72,8 +77,8 @@ class TargetEstimator(Node):
         self.last_result: ekf.UpdateResult | None = None
         self._last_diag_time: float | None = None
         self._last_level: int | None = None
-        spec = TOPICS[TARGET_STATE]
-        self.state_pub = self.create_publisher(spec.msg_type, spec.name, spec.qos)
+        self._last_kind: tuple[int, str, str] | None = None
+        self.state_pub = create_topic_publisher(self, TARGET_STATE)
         if self.scenario is None:
             return
         try:
@@ -156,10 +161,14 @@ class TargetEstimator(Node):
 
     def _report(self, level: int, message: str, est: ekf.TargetEstimate | None = None,
                 force: bool = False, **values: Any) -> None:
-        """Publish a status: immediately if forced or the level changed, else rate-limited."""
+        """Record a status and publish it when it is news: a new level or kind of message
+        (``force``), else at most every ``diagnostics_period`` (a burst of bad input must not
+        flood /diagnostics or the log; the heartbeat republishes the latest status anyway)."""
         now = self._now()
-        due = (force or level != self._last_level or self._last_diag_time is None
-               or now - self._last_diag_time >= self.diagnostics_period or now < self._last_diag_time)
+        kind = (level, message.split(":")[0], str(values.get("status", "")))
+        due = ((force and kind != self._last_kind) or level != self._last_level
+               or self._last_diag_time is None or now < self._last_diag_time
+               or now - self._last_diag_time >= self.diagnostics_period)
         if est is not None:
             values.update(position_std=float(np.max(est.position_std)),
                           velocity_std=float(np.max(est.velocity_std)),
@@ -167,13 +176,14 @@ class TargetEstimator(Node):
                           angular_velocity_std=float(np.max(est.angular_velocity_std)),
                           converged=est.converged, stamp=est.stamp)
         if self.filter is not None:
-            values.update(accepted=self.filter.accepted_count, rejected=self.filter.rejected_count)
+            values.update(accepted=self.filter.accepted_count, rejected=self.filter.rejected_count,
+                          received=self.processed)
         self.diag.set(level, message, **values)  # the heartbeat republishes it
-        if level == diagnostics.ERROR:
-            self.get_logger().warning(message, throttle_duration_sec=1.0)
         if not due:
             return
-        self._last_level = level
+        if level == diagnostics.ERROR:
+            self.get_logger().warning(message)  # rate-limited by ``due`` (rclpy's throttle is slow)
+        self._last_level, self._last_kind = level, kind
         self._last_diag_time = now
         self.diag.publish(level, message, **values)
 

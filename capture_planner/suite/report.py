@@ -82,7 +82,7 @@ def read_run(bag: str | Path) -> RunData:
             w = msg.wrench.torque
             wt.append(_stamp(msg))
             wtq.append([w.x, w.y, w.z])
-        elif m.topic == "/planner/trajectory":
+        elif m.topic == "/planner/trajectory" and len(msg.points) > 1:  # not a hold command
             run.plan = trajectory_from_msg(msg)
         elif m.topic == "/capture/prediction":
             run.prediction = odometry_from_msg(msg, twist_in_world=True)

@@ -41,6 +41,7 @@ class SuiteResult:
     wall_time: float = 0.0
     prediction: dict[str, Any] | None = None
     plan_status: dict[str, Any] | None = None
+    published: dict[str, int] = field(default_factory=dict)
     error: str | None = None
 
     @property
@@ -195,6 +196,11 @@ def run_suite(config: str | Path = DEFAULT_CONFIG, bag: str | Path | None = None
         if nodes:
             _drain(nodes[0])
             result.counts = nodes[0].close()
+            from capture_planner.nodes.common import published_counts
+
+            for n in nodes:  # in-process nodes: what they published, to check the bag against
+                for topic, count in published_counts(n).items():
+                    result.published[topic] = result.published.get(topic, 0) + count
         executor.shutdown(timeout_sec=2)
         if spin_thread is not None:
             spin_thread.join(timeout=5)
