@@ -21,7 +21,7 @@ $(STAMP): requirements.txt requirements-dev.txt constraints.txt setup.py
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/capture-suite --config config/paper_table1.yaml
+	$(VENV)/bin/capture-suite --config config/paper_table1.yaml --report
 
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q -p no:cacheprovider --timeout=600 --timeout-method=thread test/

@@ -130,6 +130,17 @@ def save_figures(run: RunData, out_dir: Path, effort_limits: list[float] | None 
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = run.plan.start if run.plan is not None else 0.0
     paths: list[Path] = []
+    # The approach is the story (as in the paper's figures): from just before t0 to the end.
+    lo = t0 - 0.5 if run.plan is not None else -math.inf
+
+    def window(t: np.ndarray, *arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+        sel = t >= lo
+        return (t[sel], *(a[sel] for a in arrays))
+
+    run = RunData(**{**run.__dict__})
+    run.joint_t, run.joint_pos, run.joint_eff = window(run.joint_t, run.joint_pos, run.joint_eff)
+    run.base_t, run.base_xy, run.base_yaw = window(run.base_t, run.base_xy, run.base_yaw)
+    run.wrench_t, run.wrench_torque = window(run.wrench_t, run.wrench_torque)
 
     def finish(fig: Any, name: str, title: str) -> None:
         fig.suptitle(title)

@@ -313,6 +313,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="ROS domain id (default: $ROS_DOMAIN_ID or 61)")
     p.add_argument("--timeout", type=float, default=300.0, help="wall-clock limit [s]")
     p.add_argument("--quiet", action="store_true", help="silence node output in --processes mode")
+    p.add_argument("--report", action="store_true",
+                   help="after the run, print the bag's metrics and save Fig. 5-10 next to it")
     args = p.parse_args(argv)
     from capture_planner.core.config import ConfigError
 
@@ -323,6 +325,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"capture-suite: {exc}", file=sys.stderr)
         return 2
     print(format_summary(result))
+    if args.report and result.bag is not None and result.bag.exists():
+        from capture_planner.suite import report
+
+        report.main([str(result.bag)])
     return 0 if result.captured and not result.error else 1
 
 
