@@ -45,7 +45,6 @@ from typing import Any
 
 import numpy as np
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
@@ -85,16 +84,11 @@ from capture_planner.nodes.common import (
     DiagnosticsPublisher,
     create_topic_publisher,
     load_node_scenario,
+    scenario_value,
     spin_node,
 )
 
 NODE_NAME = "capture_time"
-
-
-def _declare(node: Node, name: str, default: Any, description: str) -> Any:
-    if not node.has_parameter(name):
-        node.declare_parameter(name, default, ParameterDescriptor(description=description))
-    return node.get_parameter(name).value
 
 
 @dataclass(frozen=True)
@@ -113,24 +107,18 @@ class CaptureTime(Node):
         super().__init__(NODE_NAME, **kwargs)
         self.diag = DiagnosticsPublisher(self, NODE_NAME)
         self.scenario = load_node_scenario(self, self.diag)
-        self.reach_mode = str(_declare(self, "capture.reachability", "check",
-                                       "Workspace check: 'check', 'search' or 'none'."))
-        self.t_f_tolerance = float(_declare(self, "capture.t_f_tolerance", 0.02,
-                                            "Republish when t_f moves more than this [s]."))
-        self.consistency_tolerance = float(_declare(
-            self, "capture.consistency_tolerance", 0.05,
-            "After commit: ERROR if the estimate moves the committed grasp point this far [m]."))
-        self.converged_w_std = float(_declare(
-            self, "estimator.converged_angular_velocity_std", 0.01,
-            "Angular velocity std counted as converged [rad/s]."))
+        sv = self.scenario
+        self.reach_mode = str(scenario_value(sv, "capture.reachability"))
+        self.t_f_tolerance = float(scenario_value(sv, "capture.t_f_tolerance"))
+        self.consistency_tolerance = float(scenario_value(sv, "capture.consistency_tolerance"))
+        self.converged_w_std = float(scenario_value(sv, "estimator.converged_angular_velocity_std"))
+        self.prediction_period = float(scenario_value(sv, "capture.prediction_period"))
         self.published: Published | None = None
         self.publish_count = 0
         self.processed = 0
         self.last_level: int | None = None
         self._last_status_wall = 0.0
         self._last_search_stamp: float | None = None
-        self.prediction_period = float(self.scenario["capture.prediction_period"]) \
-            if self.scenario is not None else 0.5
         self.last_message = ""
         self.committed_start: float | None = None
         self._lock = threading.Lock()

@@ -24,7 +24,7 @@ from rclpy.parameter import Parameter
 
 from capture_msgs_py import TOPICS, diagnostics
 from capture_msgs_py.topics import DIAGNOSTICS
-from capture_planner.core.config import SCHEMA, ConfigError, Scenario, scenario_from_dict
+from capture_planner.core.config import SCHEMA, SCHEMA_BY_KEY, ConfigError, Scenario, scenario_from_dict
 
 _KIND_TO_TYPE = {
     "double": ParameterType.PARAMETER_DOUBLE,
@@ -33,14 +33,6 @@ _KIND_TO_TYPE = {
     "string": ParameterType.PARAMETER_STRING,
     "double_array": ParameterType.PARAMETER_DOUBLE_ARRAY,
     "string_array": ParameterType.PARAMETER_STRING_ARRAY,
-}
-_KIND_TO_PARAM_TYPE = {
-    "double": Parameter.Type.DOUBLE,
-    "int": Parameter.Type.INTEGER,
-    "bool": Parameter.Type.BOOL,
-    "string": Parameter.Type.STRING,
-    "double_array": Parameter.Type.DOUBLE_ARRAY,
-    "string_array": Parameter.Type.STRING_ARRAY,
 }
 
 
@@ -170,6 +162,12 @@ def load_node_scenario(node: Node, diag: DiagnosticsPublisher | None = None) -> 
         return None
 
 
+def scenario_value(scenario: Scenario | None, key: str) -> Any:
+    """A scenario value, or the schema default when the scenario could not be loaded (the node then
+    reports ERROR and waits, but its attributes exist)."""
+    return scenario[key] if scenario is not None else SCHEMA_BY_KEY[key].default
+
+
 def spin_node(make_node: Callable[[], Node], args: list[str] | None = None) -> None:
     """Standard ``main``: init, build the node, spin on a multi-threaded executor, clean shutdown
     on Ctrl-C."""
@@ -191,11 +189,6 @@ def spin_node(make_node: Callable[[], Node], args: list[str] | None = None) -> N
         rclpy.try_shutdown()
 
 
-def use_sim_time_override() -> list[Parameter]:
-    """Parameter overrides every suite node gets: sim time from /clock."""
-    return [Parameter("use_sim_time", Parameter.Type.BOOL, True)]
-
-
 __all__ = ["DiagnosticsPublisher", "create_topic_publisher", "declare_scenario_parameters",
-           "load_node_scenario", "published_counts", "scenario_from_parameters", "spin_node",
-           "use_sim_time_override"]
+           "load_node_scenario", "published_counts", "scenario_from_parameters", "scenario_value",
+           "spin_node"]

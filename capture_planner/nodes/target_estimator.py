@@ -14,12 +14,9 @@ non-unit quaternion, wrong frame, time going backwards, stale data) naming the r
 never stops the node and never produces a NaN output.  Sim time (``use_sim_time``) is honoured:
 "stale" compares the stamp with the node clock.
 
-Node-local parameters (not yet in the scenario schema):
-``estimator.converged_angular_velocity_std`` [rad/s] (default 0.01),
-``estimator.angular_process_noise`` [rad^2/s^3] (default 1e-6),
-``estimator.stale_timeout`` [s] (default 2.0; a measurement older than this against the node
-clock is rejected), ``diagnostics_period`` [s] (default 0.5; at most one routine status per period,
-changes of level and errors are published immediately).
+Parameters: the scenario schema (``estimator.*``: noise densities, convergence thresholds,
+``stale_timeout``), plus the node-local ``diagnostics_period`` [s] (default 0.5; at most one
+routine status per period, changes of level and new kinds of error are published immediately).
 """
 
 from __future__ import annotations
@@ -40,6 +37,7 @@ from capture_planner.nodes.common import (
     DiagnosticsPublisher,
     create_topic_publisher,
     load_node_scenario,
+    scenario_value,
     spin_node,
 )
 
@@ -60,15 +58,7 @@ class TargetEstimator(Node):
         super().__init__(NODE_NAME, **kwargs)
         self.diag = DiagnosticsPublisher(self, NODE_NAME)
         self.scenario = load_node_scenario(self, self.diag)
-        self.converged_w_std = float(_declare(
-            self, "estimator.converged_angular_velocity_std", 0.01,
-            "Angular velocity std counted as converged [rad/s]."))
-        self.stale_timeout = float(_declare(
-            self, "estimator.stale_timeout", 10.0,
-            "Reject measurements older than this against the node clock [s]."))
-        self.angular_process_noise = float(_declare(
-            self, "estimator.angular_process_noise", 1e-6,
-            "Angular acceleration white-noise spectral density [rad^2/s^3]."))
+        self.stale_timeout = float(scenario_value(self.scenario, "estimator.stale_timeout"))
         self.diagnostics_period = float(_declare(
             self, "diagnostics_period", 0.5, "Routine /diagnostics period [s] (node clock)."))
         self.filter: ekf.TargetEstimator | None = None
@@ -83,9 +73,7 @@ class TargetEstimator(Node):
             return
         try:
             props = TargetProperties.from_scenario(self.scenario)
-            settings = ekf.EstimatorSettings.from_scenario(
-                self.scenario, converged_angular_velocity_std=self.converged_w_std,
-                angular_process_noise=self.angular_process_noise)
+            settings = ekf.EstimatorSettings.from_scenario(self.scenario)
         except (TargetValidationError, ValueError) as exc:
             self._report(diagnostics.ERROR, f"bad target parameters: {exc}", force=True)
             return
