@@ -56,8 +56,9 @@
     sim:
       rate: 200.0
       real_time_factor: 5.0      # the simulator alone runs > 20x (bench/bench_suite.py); 5x leaves the other nodes their share of the GIL
-      observation_time: 30.0     # observe the target for 30 s before t0 (6 s wall at 5x)
-      sensor_noise: 0.02
+      observation_time: 40.0     # observe the target for 40 s before t0 (8 s wall at 5x)
+      sensor_noise: 0.02         # position noise of the simulated pose sensor (Sec. 5.3: 2 cm)
+      sensor_rate: 50.0          # 2000 measurements before t0: about 1 mm on the target's COM
       kp: [40.0, 40.0]
       kd: [12.0, 12.0]
       capture_tolerance: 0.01
@@ -70,3 +71,4 @@
       converged_angular_velocity_std: 5.0e-4   # 20 s of prediction: 0.01 rad, 5 mm at the grasp point
       outlier_sigma: 5.0
       converged_position_std: 0.01
+      publish_rate: 10.0         # fuse all 50 Hz measurements, publish the state at 10 Hz

@@ -60,7 +60,8 @@ class Harness:
                       Parameter("use_sim_time", value=True),
                       # node mechanics on a short feed: looser convergence, 2 s staleness
                       Parameter("estimator.converged_angular_velocity_std", value=0.01),
-                      Parameter("estimator.stale_timeout", value=2.0)]
+                      Parameter("estimator.stale_timeout", value=2.0),
+                      Parameter("estimator.publish_rate", value=0.0)]  # a state per measurement
         self.node = TargetEstimator(context=ctx, parameter_overrides=overrides)
         self.io = Node("estimator_test_io", context=ctx)
         self.clock_pub = self.io.create_publisher(TOPICS[CLOCK].msg_type, CLOCK, TOPICS[CLOCK].qos)

@@ -166,6 +166,8 @@ SCHEMA: tuple[Param, ...] = (
           "[rad^2/s^3].", check=_positive),
     Param("estimator.converged_angular_velocity_std", "double", 0.01, "Angular velocity std "
           "counted as converged [rad/s].", check=_positive),
+    Param("estimator.publish_rate", "double", 0.0, "Publish /target/state at most this often [Hz, "
+          "sim time]; 0: after every measurement.", check=_non_negative),
     Param("estimator.stale_timeout", "double", 10.0, "Reject a measurement older than this against "
           "the node clock [s, sim time]; a few wall seconds of processing lag at a high real-time "
           "factor are not staleness.", check=_positive),

@@ -546,10 +546,27 @@ class TargetEstimator:
         m[:N_ERR, :N_ERR] = -f
         m[:N_ERR, N_ERR:] = qc
         m[N_ERR:, N_ERR:] = f.T
-        e = expm(m * h)
+        e = _expm(m * h)
         phi = e[N_ERR:, N_ERR:].T
         qd = phi @ e[:N_ERR, N_ERR:]
         return phi, _sym(qd)
+
+
+def _expm(a: np.ndarray) -> np.ndarray:
+    """Matrix exponential: Taylor series for the small arguments of one filter step (|a| <= 0.5:
+    20 terms bound the truncation below 1e-16 relative; ~20x cheaper than a Pade expm at 24x24),
+    scipy's expm otherwise."""
+    norm = float(np.max(np.sum(np.abs(a), axis=1)))
+    if norm > 0.5:
+        return expm(a)
+    out = np.eye(a.shape[0])
+    term = np.eye(a.shape[0])
+    for k in range(1, 21):
+        term = term @ a / k
+        out += term
+        if float(np.max(np.abs(term))) <= 1e-17 * float(np.max(np.abs(out))):
+            break
+    return out
 
 
 def settings_with(settings: EstimatorSettings, **changes: Any) -> EstimatorSettings:

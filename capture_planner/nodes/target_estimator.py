@@ -59,6 +59,9 @@ class TargetEstimator(Node):
         self.diag = DiagnosticsPublisher(self, NODE_NAME)
         self.scenario = load_node_scenario(self, self.diag)
         self.stale_timeout = float(scenario_value(self.scenario, "estimator.stale_timeout"))
+        rate = float(scenario_value(self.scenario, "estimator.publish_rate"))
+        self.publish_period = 1.0 / rate if rate > 0 else 0.0
+        self._last_state_stamp: float | None = None
         self.diagnostics_period = float(_declare(
             self, "diagnostics_period", 0.5, "Routine /diagnostics period [s] (node clock)."))
         self.filter: ekf.TargetEstimator | None = None
@@ -122,7 +125,13 @@ class TargetEstimator(Node):
             self._report(diagnostics.WARN, "initialising (first measurement stored)",
                          status=res.status.value)
             return
-        self._publish_state(est)
+        # Every measurement is fused; the state goes out at most at estimator.publish_rate (sim
+        # time), which is what the capture-time search needs, without fanning the sensor rate out
+        # to every subscriber.
+        if self._last_state_stamp is None or est.stamp < self._last_state_stamp or \
+                est.stamp - self._last_state_stamp >= self.publish_period - 1e-9:
+            self._publish_state(est)
+            self._last_state_stamp = est.stamp
         if est.converged:
             self._report(diagnostics.OK, "converged", est=est, status=res.status.value)
         else:
