@@ -1,0 +1,436 @@
+"""planner node: the published trajectory is the core's offline plan, re-simulates onto the grasp
+point, and bad input on every subscribed topic is rejected with an ERROR status, never with a
+NaN or out-of-limit trajectory (rclpy, sim time from /clock, MultiThreadedExecutor).
+
+Independent facts used (from the paper scenario, not from the code under test): t0 =
+sim.observation_time (30 s), theta0 = (pi/6, pi/4), base at the origin, grasp point [2.22, 1.0, 0] at
+t_f = t0 + 4 s, joint limits +-pi/2, torque limits +-3 N m, arm reach 2 m from joint 1 at (0.5, 0).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import os
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.pop("ROS_LOCALHOST_ONLY", None)
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Odometry
+from rclpy.context import Context
+from rclpy.executors import MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+from trajectory_msgs.msg import JointTrajectory
+
+from capture_msgs_py import (
+    TOPICS,
+    clock_to_msg,
+    diagnostics,
+    joint_state_to_msg,
+    odometry_to_msg,
+    trajectory_from_msg,
+    yaw_to_quaternion,
+)
+from capture_msgs_py.topics import (
+    BASE_ODOM,
+    CAPTURE_PREDICTION,
+    CLOCK,
+    DIAGNOSTICS,
+    JOINT_STATES,
+    PLANNER_TRAJECTORY,
+)
+from capture_planner.core.config import load_scenario
+from capture_planner.core.plan import Plan
+from capture_planner.core.planning import CapturePlanner, PlanRequest
+from capture_planner.core.world import CaptureWorld, JointTrajectoryCommand
+from capture_planner.nodes.common import published_counts
+from capture_planner.nodes.planner import Planner
+
+CONFIG = Path(__file__).resolve().parents[1] / "config" / "paper_table1.yaml"
+SCEN = load_scenario(CONFIG)
+_DOMAINS = itertools.cycle(range(171, 186))
+
+# Paper scenario facts (independent of the planner's code).  t0 is the scenario's observation time
+# (the input config's sim.observation_time: 30 s in the committed paper config); the capture is
+# t0 + 4 s whatever t0 is (the target is started early enough to be in the paper's state at t0).
+T0 = float(SCEN["sim.observation_time"])
+HORIZON = 4.0
+T_F = T0 + HORIZON
+THETA0 = np.array([math.pi / 6, math.pi / 4])
+GRASP = np.array([2.22, 1.0, 0.0])
+JOINT_NAMES = ["joint1", "joint2"]
+JOINT_LIMIT = math.pi / 2
+TORQUE_LIMIT = 3.0
+SOLVER_TOL_POS = 1e-5   # rad (IPOPT tolerance 1e-6 on a well-scaled problem)
+SOLVER_TOL_TAU = 1e-4   # N m
+
+
+def wait_for(pred: Callable[[], bool], timeout_s: float = 10.0) -> bool:
+    """Poll ``pred`` until true or the (bounded) timeout."""
+    deadline = time.monotonic() + timeout_s
+    while not pred():
+        if time.monotonic() > deadline:
+            return bool(pred())
+        time.sleep(0.005)
+    return True
+
+
+@pytest.fixture(scope="module")
+def offline_plan() -> Iterator[Plan]:
+    """The core's plan of the paper scenario, computed offline (no ROS)."""
+    cp = CapturePlanner(SCEN)
+    try:
+        yield cp.plan(PlanRequest(THETA0.copy(), GRASP.copy(), HORIZON, np.zeros(3)))
+    finally:
+        cp.close()
+
+
+class Harness:
+    """A planner node plus a test node publishing its inputs and recording its outputs."""
+
+    def __init__(self, domain: int) -> None:
+        self.ctx = Context()
+        rclpy.init(context=self.ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
+        self.planner = Planner(context=self.ctx, cli_args=[
+            "--ros-args", "--params-file", str(CONFIG), "-p", "use_sim_time:=true",
+            "-p", f"config_file:={CONFIG}"])
+        self.io = Node("planner_test_io", context=self.ctx)
+        self.pubs = {t: self.io.create_publisher(TOPICS[t].msg_type, t, TOPICS[t].qos)
+                     for t in (CLOCK, JOINT_STATES, BASE_ODOM, CAPTURE_PREDICTION)}
+        self.lock = threading.Lock()
+        self.trajectories: list[JointTrajectory] = []
+        self.diags: list[dict] = []
+        self.io.create_subscription(JointTrajectory, PLANNER_TRAJECTORY, self._on_traj,
+                                    TOPICS[PLANNER_TRAJECTORY].qos)
+        self.io.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diag,
+                                    TOPICS[DIAGNOSTICS].qos)
+        self.executor = MultiThreadedExecutor(num_threads=3, context=self.ctx)
+        self.executor.add_node(self.planner)
+        self.executor.add_node(self.io)
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._spin, name="planner-test-spin", daemon=True)
+        self.thread.start()
+        assert wait_for(lambda: all(p.get_subscription_count() > 0 for p in self.pubs.values())
+                        and self.io.count_publishers(PLANNER_TRAJECTORY) > 0, 10.0), \
+            "planner did not subscribe / advertise"
+        assert wait_for(lambda: self.planner.planner is not None, 60.0), "planner never ready"
+        assert wait_for(lambda: any(d["message"] == "ready, waiting for a capture prediction"
+                                    and d["level"] == diagnostics.OK for d in self.statuses()),
+                        5.0), "no 'ready' status on /diagnostics"
+
+    def _spin(self) -> None:
+        while not self._stop.is_set() and self.ctx.ok():
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def _on_traj(self, msg: JointTrajectory) -> None:
+        with self.lock:
+            self.trajectories.append(msg)
+
+    def _on_diag(self, msg: DiagnosticArray) -> None:
+        st = diagnostics.parse_array(msg).get("planner")
+        if st is not None:
+            with self.lock:
+                self.diags.append(st)
+
+    def statuses(self) -> list[dict]:
+        with self.lock:
+            return list(self.diags)
+
+    def n_traj(self) -> int:
+        with self.lock:
+            return len(self.trajectories)
+
+    # -- inputs ---------------------------------------------------------------------------------
+    def set_clock(self, t: float) -> None:
+        ns = int(round(t * 1e9))
+        for _ in range(5):
+            self.pubs[CLOCK].publish(clock_to_msg(t))
+            if wait_for(lambda: self.planner.get_clock().now().nanoseconds == ns, 1.0):
+                return
+        raise AssertionError(f"planner clock never reached {t} s")
+
+    def publish(self, topic: str, msg: object) -> None:
+        self.pubs[topic].publish(msg)
+
+    def send_valid_state(self, stamp: float, theta: np.ndarray = THETA0) -> None:
+        """Valid joint state and base odometry; waits (bounded) until the node holds them.
+        (Synchronisation only: the node gives no outward sign of accepting a valid input.)"""
+        self.publish(JOINT_STATES, joint_state_to_msg(stamp, JOINT_NAMES, theta, np.zeros(2),
+                                                      np.zeros(2)))
+        self.publish(BASE_ODOM, odometry_to_msg(stamp, "world", "base_link", np.zeros(3),
+                                                yaw_to_quaternion(0.0), np.zeros(3), np.zeros(3)))
+        assert wait_for(lambda: self.planner._joints is not None and self.planner._joints[0] == stamp
+                        and self.planner._base_pose is not None, 5.0), "valid state not taken"
+
+    def expect_error(self, fragment: str, since: int, timeout_s: float = 10.0) -> dict:
+        """The first ERROR status after index ``since`` whose message contains ``fragment``."""
+        def found() -> dict | None:
+            for d in self.statuses()[since:]:
+                if d["level"] == diagnostics.ERROR and fragment in d["message"]:
+                    return d
+            return None
+        assert wait_for(lambda: found() is not None, timeout_s), \
+            f"no ERROR containing {fragment!r}; got {[d['message'] for d in self.statuses()[since:]]}"
+        return found()  # type: ignore[return-value]
+
+    def wait_trajectory(self, n_before: int, timeout_s: float = 30.0) -> JointTrajectory:
+        assert wait_for(lambda: self.n_traj() > n_before, timeout_s), "no trajectory published"
+        with self.lock:
+            return self.trajectories[n_before]
+
+    def close(self) -> None:
+        self.planner.close()
+        self._stop.set()
+        self.executor.wake()
+        self.thread.join(5.0)
+        self.planner.destroy_node()
+        self.io.destroy_node()
+        self.executor.shutdown(timeout_sec=2)
+        rclpy.try_shutdown(context=self.ctx)
+
+
+@pytest.fixture
+def harness() -> Iterator[Harness]:
+    h = Harness(next(_DOMAINS))
+    try:
+        yield h
+    finally:
+        h.close()
+
+
+def prediction_msg(t_f: float, position: np.ndarray, velocity: np.ndarray | None = None) -> Odometry:
+    """A capture_time-like /capture/prediction: stamp t_f, grasp point in world, twist in the
+    child frame 'grasp_point' (identity attitude, so child = world axes)."""
+    v = np.zeros(3) if velocity is None else velocity
+    return odometry_to_msg(t_f, "world", "grasp_point", position, [0.0, 0.0, 0.0, 1.0], v,
+                           np.zeros(3))
+
+
+def check_limits(msg: JointTrajectory) -> None:
+    """Every number finite; positions within +-pi/2, efforts within +-3 N m; right joints."""
+    data = trajectory_from_msg(msg)
+    assert data.joint_names == JOINT_NAMES
+    assert math.isfinite(data.start)
+    assert data.positions is not None and data.positions.shape == (len(data.times), 2)
+    for name in ("times", "positions", "velocities", "accelerations", "efforts"):
+        a = getattr(data, name)
+        if a is not None:
+            assert np.all(np.isfinite(a)), f"non-finite {name}"
+    assert np.all(np.abs(data.positions) <= JOINT_LIMIT + 1e-9), "position beyond the joint limits"
+    if data.efforts is not None:
+        assert np.all(np.abs(data.efforts) <= TORQUE_LIMIT + 1e-9), "effort beyond +-3 N m"
+
+
+def check_plan(msg: JointTrajectory, offline: Plan) -> None:
+    """The published plan is the paper's approach: starts at t0, ends at t_f, equals the core plan."""
+    check_limits(msg)
+    data = trajectory_from_msg(msg)
+    assert data.start == pytest.approx(T0, abs=1e-9)
+    assert data.times[0] == pytest.approx(0.0, abs=1e-9)
+    assert data.times[-1] == pytest.approx(HORIZON, abs=1e-9)
+    assert data.start + data.times[-1] == pytest.approx(T_F, abs=1e-9)
+    assert np.all(np.diff(data.times) > 0)
+    # Starts where the arm is, up to the expected-trajectory spread: the sigma-point plan averages
+    # over an uncertain initial tip position (sigma 2 cm, ~0.01 rad at the 1-2 m links).
+    np.testing.assert_allclose(data.positions[0], THETA0, atol=0.01)
+    np.testing.assert_allclose(data.times, offline.t, atol=1e-9)
+    np.testing.assert_allclose(data.positions, offline.theta, atol=SOLVER_TOL_POS)
+    np.testing.assert_allclose(data.velocities, offline.theta_dot, atol=10 * SOLVER_TOL_POS)
+    np.testing.assert_allclose(data.efforts, np.clip(offline.tau, -TORQUE_LIMIT, TORQUE_LIMIT),
+                               atol=SOLVER_TOL_TAU)
+
+
+def check_hold(msg: JointTrajectory, theta: np.ndarray) -> None:
+    check_limits(msg)
+    data = trajectory_from_msg(msg)
+    assert len(data.times) == 1, "hold must be a one-point trajectory"
+    np.testing.assert_allclose(data.positions[0], theta, atol=1e-12)
+
+
+def test_published_plan_matches_core_and_resimulates_onto_grasp_point(harness: Harness,
+                                                                       offline_plan: Plan) -> None:
+    assert offline_plan.ok, offline_plan.summary.status
+    h = harness
+    h.set_clock(20.0)
+    h.send_valid_state(20.0)
+    n = h.n_traj()
+    h.publish(CAPTURE_PREDICTION, prediction_msg(T_F, GRASP))
+    msg = h.wait_trajectory(n)
+    check_plan(msg, offline_plan)
+    assert h.planner.plans_published == 1
+    assert h.planner.published == [pytest.approx((T0, T_F))]
+    assert wait_for(lambda: any(d["message"] == "trajectory published" and d["level"] == diagnostics.OK
+                                for d in h.statuses()), 5.0)
+
+    # Independent of the planner: the sim's tracking controller (feed-forward efforts, linear
+    # between points, + joint PD) on the free-floating dynamics puts the tip on the grasp point.
+    data = trajectory_from_msg(msg)
+    world = CaptureWorld(SCEN)
+    np.testing.assert_allclose(world.theta, THETA0, atol=1e-12)
+    while world.t < data.start - 1e-9:  # the observation phase: the arm held at theta0
+        world.step()
+    assert world.t == pytest.approx(T0, abs=1e-9)
+    world.command(JointTrajectoryCommand(start=data.start, times=data.times,
+                                         positions=data.positions, velocities=data.velocities,
+                                         efforts=data.efforts, accelerations=data.accelerations))
+    while world.outcome is None and world.t < T_F + 0.1:
+        world.step()
+    assert world.outcome is not None, "the re-simulation never reached the trajectory's end"
+    assert world.outcome.time == pytest.approx(T_F, abs=1e-9)
+    tip = np.asarray(world.outcome.tip_position, float)
+    miss = float(np.linalg.norm(tip[:2] - GRASP[:2]))
+    assert miss < 0.01, f"tip {tip} misses the grasp point {GRASP} by {miss * 100:.2f} cm"
+    assert np.all(world.log.peak_torque <= TORQUE_LIMIT + 1e-9)
+
+
+def test_bad_input_on_every_topic_is_rejected_and_node_keeps_planning(harness: Harness,
+                                                                      offline_plan: Plan) -> None:
+    h = harness
+    h.set_clock(20.0)
+    h.send_valid_state(20.0)
+    n_traj = h.n_traj()
+
+    # /capture/prediction with NaN / inf: ERROR, nothing planned.
+    for pos, vel in ((np.array([math.nan, 1.0, 0.0]), None),
+                     (GRASP, np.array([math.inf, 0.0, 0.0])),
+                     (np.array([2.22, -math.inf, 0.0]), None)):
+        msg = prediction_msg(T_F, GRASP)
+        msg.pose.pose.position.x, msg.pose.pose.position.y = float(pos[0]), float(pos[1])
+        if vel is not None:
+            msg.twist.twist.linear.x = float(vel[0])
+        k = len(h.statuses())
+        h.publish(CAPTURE_PREDICTION, msg)
+        h.expect_error("NaN/inf", k)
+    assert h.n_traj() == n_traj, "a trajectory was published for a non-finite prediction"
+
+    # /joint_states: NaN, inf velocity, wrong names, time going backwards.  Each carries other
+    # angles than theta0, so the hold trajectory below shows whether any of them was taken.
+    other = np.array([0.1, -0.2])
+    bad_joints = [
+        (joint_state_to_msg(20.1, JOINT_NAMES, [math.nan, 0.2], np.zeros(2)), "NaN"),
+        (joint_state_to_msg(20.1, JOINT_NAMES, other, [0.0, math.inf]), "NaN"),
+        (joint_state_to_msg(20.1, ["joint2", "joint1"], other, np.zeros(2)), "expected joints"),
+        (joint_state_to_msg(20.1, ["shoulder", "elbow"], other, np.zeros(2)), "expected joints"),
+        (joint_state_to_msg(19.5, JOINT_NAMES, other, np.zeros(2)), "backwards"),
+    ]
+    for msg, fragment in bad_joints:
+        k = len(h.statuses())
+        h.publish(JOINT_STATES, msg)
+        h.expect_error(fragment, k)
+
+    # /base/odom: zero-norm, non-unit (yaw 90 deg if normalised) and NaN quaternions, NaN position.
+    for pos, quat in ((np.zeros(3), [0.0, 0.0, 0.0, 0.0]),
+                      (np.zeros(3), [0.0, 0.0, 0.5, 0.5]),
+                      (np.zeros(3), [0.0, 0.0, 0.0, 1.1]),
+                      (np.zeros(3), [0.0, 0.0, math.nan, 1.0]),
+                      (np.array([math.nan, 0.0, 0.0]), [0.0, 0.0, 0.0, 1.0])):
+        msg = odometry_to_msg(20.1, "world", "base_link", np.zeros(3), [0.0, 0.0, 0.0, 1.0],
+                              np.zeros(3), np.zeros(3))
+        msg.pose.pose.position.x = float(pos[0])
+        (msg.pose.pose.orientation.x, msg.pose.pose.orientation.y, msg.pose.pose.orientation.z,
+         msg.pose.pose.orientation.w) = (float(q) for q in quat)
+        k = len(h.statuses())
+        h.publish(BASE_ODOM, msg)
+        h.expect_error("base/odom", k)
+    assert h.n_traj() == n_traj
+
+    # Unreachable grasp point (2.5 m > 2 m reach from joint 1): ERROR with a reason and a hold at
+    # the current (last valid) joint angles.
+    k = len(h.statuses())
+    h.publish(CAPTURE_PREDICTION, prediction_msg(T_F, np.array([4.0, 0.0, 0.0])))
+    err = h.expect_error("no feasible plan", k, 30.0)
+    assert len(err["message"]) > len("no feasible plan: ") + 5, "ERROR without a reason"
+    check_hold(h.wait_trajectory(n_traj), THETA0)
+    n_traj = h.n_traj()
+
+    # Too little time: t_f = now + 0.2 s.
+    k = len(h.statuses())
+    h.publish(CAPTURE_PREDICTION, prediction_msg(20.2, GRASP))
+    err = h.expect_error("no feasible plan", k, 30.0)
+    assert "20.2" in err["message"], err["message"]
+    msg = h.wait_trajectory(n_traj)
+    check_hold(msg, THETA0)
+    assert h.n_traj() == n_traj + 1
+    n_traj = h.n_traj()
+
+    # Still alive: a valid prediction yields the valid paper plan (which also shows none of the
+    # bad base poses was taken: a rotated base changes the plan).
+    h.publish(CAPTURE_PREDICTION, prediction_msg(T_F, GRASP))
+    check_plan(h.wait_trajectory(n_traj), offline_plan)
+    assert h.planner.plans_published == 1
+    with h.lock:
+        everything = list(h.trajectories)
+    for m in everything:
+        check_limits(m)
+
+
+# -- Known bugs (strict xfail: each turns into a failure when the bug is fixed, so the marker is
+# -- removed then).  See the bug notes in the messages.
+
+@pytest.mark.xfail(strict=True, reason="bug: _on_joints checks the names but not the number of "
+                   "positions; a JointState with missing positions is stored, and the next plan "
+                   "dies in _fail (trajectory_to_msg ValueError, swallowed by the Future): no "
+                   "ERROR status, no trajectory")
+def test_joint_state_with_missing_positions_is_rejected(harness: Harness) -> None:
+    h = harness
+    h.set_clock(20.0)
+    h.send_valid_state(20.0)
+    for positions, stamp in (([0.1], 20.1), ([], 20.2)):
+        msg = joint_state_to_msg(stamp, JOINT_NAMES, [0.1, 0.2], np.zeros(2))
+        msg.position = positions
+        k = len(h.statuses())
+        h.publish(JOINT_STATES, msg)
+        h.expect_error("joint_states", k, 3.0)
+    # The last valid state (theta0) still stands: the paper prediction is planned.
+    n = h.n_traj()
+    h.publish(CAPTURE_PREDICTION, prediction_msg(T_F, GRASP))
+    msg = h.wait_trajectory(n, 15.0)
+    check_limits(msg)
+    assert len(msg.points) > 1
+
+
+@pytest.mark.xfail(strict=True, reason="bug: joint states outside the joint limits are accepted "
+                   "and _fail publishes the hold trajectory at them (outside +-pi/2; the sim "
+                   "rejects such a hold), with a misleading 'out_of_reach' reason")
+def test_joint_state_outside_limits_never_yields_out_of_limit_hold(harness: Harness) -> None:
+    h = harness
+    h.set_clock(20.0)
+    h.send_valid_state(20.0)
+    k = len(h.statuses())
+    h.publish(JOINT_STATES, joint_state_to_msg(20.1, JOINT_NAMES, [2.0, 0.0], np.zeros(2)))
+    h.publish(CAPTURE_PREDICTION, prediction_msg(T_F, GRASP))
+    h.expect_error("", k, 15.0)
+    assert wait_for(lambda: h.n_traj() > 0, 15.0), "no answer (plan or hold) to the prediction"
+    with h.lock:
+        everything = list(h.trajectories)
+    for m in everything:
+        check_limits(m)
+
+
+@pytest.mark.xfail(strict=True, reason="bug: a prediction before the first /joint_states makes "
+                   "_solve_loop busy-loop (_solve re-queues it and returns, the loop takes it "
+                   "again), flooding /diagnostics with WARN and burning a core until joints arrive")
+def test_prediction_before_joint_states_waits_quietly(harness: Harness) -> None:
+    h = harness
+    h.set_clock(20.0)
+    def sent() -> int:  # statuses the node published (its counting publisher; the subscriber's
+        return published_counts(h.planner).get(DIAGNOSTICS, 0)  # keep-last 10 may drop a flood)
+
+    k = sent()
+    h.publish(CAPTURE_PREDICTION, prediction_msg(T_F, GRASP))
+    # Over one second (heartbeat 1 Hz) a waiting node sends a WARN and a heartbeat or two.
+    flooded = wait_for(lambda: sent() - k > 10, 1.0)
+    n_status = sent() - k
+    h.send_valid_state(20.0)
+    assert wait_for(lambda: h.n_traj() > 0, 15.0), "the waiting prediction was never planned"
+    assert not flooded, f"{n_status} /diagnostics messages within 1 s while waiting for joints"
