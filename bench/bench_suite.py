@@ -14,8 +14,9 @@
     too.
 (b) The simulator's real-time factor on the paper scenario: ``core.world.CaptureWorld`` stepped
     for 40 s of sim time tracking the paper plan (pure stepping), and the ``dynamics_sim`` node
-    publishing at its default rate with ``sim.real_time_factor`` 1000 (so it never waits for
-    the wall clock; it still rests as long as each tick took, by design), measured as sim
+    publishing at its default rate with ``sim.real_time_factor`` 1000 and ``sim.max_duty`` 1 (alone
+    in its process it need not rest for other nodes; so it never waits for
+    the wall clock), measured as sim
     seconds per wall second from its /clock.  Goal >= 20x.
 (c) The recorder's 1 kHz figure is bench/bench_recorder.py's (not repeated here).
 
@@ -295,7 +296,7 @@ def _dynamics_sim_once(config: Path, domain: int) -> tuple[float, float, str]:
     sp = Spinner(domain)
     try:
         sim = sp.add(DynamicsSim(context=sp.ctx, cli_args=ros_args(
-            config, "sim.real_time_factor:=1000.0", "autostart:=false")))
+            config, "sim.real_time_factor:=1000.0", "sim.max_duty:=1.0", "autostart:=false")))
         io = sp.add(Node("bench_suite_clock", context=sp.ctx))
         lock = threading.Lock()
         clocks: list[tuple[float, float]] = []

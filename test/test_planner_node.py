@@ -374,13 +374,10 @@ def test_bad_input_on_every_topic_is_rejected_and_node_keeps_planning(harness: H
         check_limits(m)
 
 
-# -- Known bugs (strict xfail: each turns into a failure when the bug is fixed, so the marker is
-# -- removed then).  See the bug notes in the messages.
+# -- Regression tests for three planner bugs found by these tests (fixed): a joint state with
+# -- missing positions was stored, out-of-limit joint states produced an out-of-limit hold, and a
+# -- prediction before the first joint state made the solve loop spin.
 
-@pytest.mark.xfail(strict=True, reason="bug: _on_joints checks the names but not the number of "
-                   "positions; a JointState with missing positions is stored, and the next plan "
-                   "dies in _fail (trajectory_to_msg ValueError, swallowed by the Future): no "
-                   "ERROR status, no trajectory")
 def test_joint_state_with_missing_positions_is_rejected(harness: Harness) -> None:
     h = harness
     h.set_clock(20.0)
@@ -399,9 +396,6 @@ def test_joint_state_with_missing_positions_is_rejected(harness: Harness) -> Non
     assert len(msg.points) > 1
 
 
-@pytest.mark.xfail(strict=True, reason="bug: joint states outside the joint limits are accepted "
-                   "and _fail publishes the hold trajectory at them (outside +-pi/2; the sim "
-                   "rejects such a hold), with a misleading 'out_of_reach' reason")
 def test_joint_state_outside_limits_never_yields_out_of_limit_hold(harness: Harness) -> None:
     h = harness
     h.set_clock(20.0)
@@ -417,9 +411,6 @@ def test_joint_state_outside_limits_never_yields_out_of_limit_hold(harness: Harn
         check_limits(m)
 
 
-@pytest.mark.xfail(strict=True, reason="bug: a prediction before the first /joint_states makes "
-                   "_solve_loop busy-loop (_solve re-queues it and returns, the loop takes it "
-                   "again), flooding /diagnostics with WARN and burning a core until joints arrive")
 def test_prediction_before_joint_states_waits_quietly(harness: Harness) -> None:
     h = harness
     h.set_clock(20.0)

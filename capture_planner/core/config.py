@@ -140,6 +140,9 @@ SCHEMA: tuple[Param, ...] = (
     # --- simulator ---------------------------------------------------------------------------
     Param("sim.rate", "double", 200.0, "Simulation/control rate [Hz] (sim time).", check=_positive),
     Param("sim.real_time_factor", "double", 20.0, "Sim time per wall time.", check=_positive),
+    Param("sim.max_duty", "double", 0.5, "Largest fraction of wall time the simulator thread "
+          "computes when it cannot keep the real-time factor (the rest goes to the nodes sharing "
+          "its process); 1: no rest.", check=lambda v: None if 0 < v <= 1 else "must be in (0, 1]"),
     Param("sim.observation_time", "double", 3.0, "Target observation before t0 [s].",
           check=_non_negative),
     Param("sim.sensor_noise", "double", 0.02, "Target position measurement noise std [m].",

@@ -141,6 +141,8 @@ class DynamicsSim(Node):
         assert world is not None
         s = self.scenario
         rtf = s["sim.real_time_factor"]
+        duty = s["sim.max_duty"]
+        rest_per_work = (1.0 - duty) / duty
         pub_period = 1.0 / float(self.get_parameter("publish_rate").value)
         meas_period = 1.0 / s["sim.sensor_rate"]
         steps_per_pub = max(1, round(pub_period / world.dt))
@@ -174,12 +176,12 @@ class DynamicsSim(Node):
                 self.finished.set()
                 return
             # Pace: sim time advances rtf times faster than wall time.  When the machine cannot
-            # keep that pace, still rest as long as the tick took (at most half of the GIL and of
-            # a core), so the nodes sharing this process keep up: the run slows down instead of
-            # starving them.
+            # keep that pace, still rest in proportion to the tick (sim.max_duty of the GIL and of
+            # a core at most), so the nodes sharing this process keep up: the run slows down
+            # instead of starving them.
             now = time.monotonic()
             lag = world.t / rtf - (now - wall0)
-            self._stop.wait(max(lag, now - tick))
+            self._stop.wait(max(lag, (now - tick) * rest_per_work))
 
     # -- publishing ---------------------------------------------------------------------------------
     def _publish_measurement(self, world: CaptureWorld) -> None:

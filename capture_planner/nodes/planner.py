@@ -116,20 +116,41 @@ class Planner(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _on_joints(self, msg: JointState) -> None:
+        """The robot's joint state for the initial boundary: exactly one finite position per joint
+        inside the joint limits (velocities: none or one per joint), time never going back."""
         data = joint_state_from_msg(msg)
-        if data.positions is None or list(data.names) != list(self.joint_names):
+        n = len(self.joint_names)
+        if list(data.names) != list(self.joint_names):
             self.diag.publish(diagnostics.ERROR, f"joint_states: expected joints {self.joint_names}")
             return
-        pos = np.asarray(data.positions, float)
-        vel = np.zeros_like(pos) if data.velocities is None else np.asarray(data.velocities, float)
+        pos = np.asarray(data.positions if data.positions is not None else [], float).ravel()
+        vel = np.asarray(data.velocities if data.velocities is not None else [], float).ravel()
+        if pos.size != n or vel.size not in (0, n):
+            self.diag.publish(diagnostics.ERROR, f"joint_states: {pos.size} positions and "
+                              f"{vel.size} velocities for {n} joints; ignored")
+            return
+        vel = np.zeros(n) if vel.size == 0 else vel
         if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
             self.diag.publish(diagnostics.ERROR, "joint_states: NaN or inf ignored")
             return
+        m = self.dyn.model
+        if np.any(pos < m.lower - 1e-6) or np.any(pos > m.upper + 1e-6):
+            self.diag.publish(diagnostics.ERROR, f"joint_states: positions {pos.tolist()} outside "
+                              "the joint limits; ignored")
+            return
+        start = False
         with self._lock:
             if self._joints is not None and data.stamp < self._joints[0]:
                 self.diag.publish(diagnostics.ERROR, "joint_states: time went backwards; ignored")
                 return
+            first = self._joints is None
             self._joints = (data.stamp, pos, vel)
+            # A prediction that came before any joint state waits for this one.
+            if first and self._pending is not None and (self._job is None or self._job.done()):
+                self._job = self._pool.submit(self._solve_loop)
+                start = True
+        if start:
+            self.diag.publish(diagnostics.OK, "joint state received: planning the waiting request")
 
     def _on_base(self, msg: Odometry) -> None:
         od = odometry_from_msg(msg)
@@ -176,10 +197,21 @@ class Planner(Node):
             return
         while True:
             with self._lock:
-                pred, self._pending = self._pending, None
+                if self._joints is None:  # keep the request; _on_joints restarts the loop
+                    waiting = self._pending is not None
+                    pred = None
+                else:
+                    waiting = False
+                    pred, self._pending = self._pending, None
+            if waiting:
+                self.diag.publish(diagnostics.WARN, "waiting for /joint_states before planning")
             if pred is None:
                 return
-            self._solve(pred)
+            try:
+                self._solve(pred)
+            except Exception as exc:
+                self.get_logger().error(f"planning failed: {exc}")
+                self.diag.publish(diagnostics.ERROR, f"planning failed: {type(exc).__name__}: {exc}")
 
     def _solve(self, pred: _Prediction) -> None:
         assert self.scenario is not None and self.planner is not None
@@ -187,11 +219,7 @@ class Planner(Node):
         for _attempt in range(3):
             with self._lock:
                 joints, base = self._joints, self._base_pose
-            if joints is None:
-                self.diag.publish(diagnostics.WARN, "waiting for /joint_states before planning")
-                with self._lock:
-                    self._pending = self._pending or pred
-                return
+            assert joints is not None  # _solve_loop only calls with a joint state
             now = self._now()
             with self._lock:
                 committed = self._committed_start is not None and now >= self._committed_start
@@ -259,8 +287,9 @@ class Planner(Node):
     def _fail(self, reason: str, theta: np.ndarray | None, **values: Any) -> None:
         """No feasible plan: hold the arm where it is and report ERROR."""
         if theta is not None:
-            hold = trajectory_to_msg(self.joint_names, self._now(), [0.0],
-                                     np.asarray(theta, float)[None, :],
+            m = self.dyn.model
+            theta = np.clip(np.asarray(theta, float), m.lower, m.upper)
+            hold = trajectory_to_msg(self.joint_names, self._now(), [0.0], theta[None, :],
                                      np.zeros((1, len(theta))), np.zeros((1, len(theta))),
                                      np.zeros((1, len(theta))))
             self.pub.publish(hold)

@@ -1,6 +1,8 @@
 """capture-suite: start the whole node suite on a scenario, record everything to MCAP, report.
 
-One process with a multi-threaded executor by default, one process per node with ``--processes``.
+One process by default, its nodes spun on executor threads (one single-threaded executor per node,
+or ``--executor multi-threaded`` for one rclpy MultiThreadedExecutor); one process per node with
+``--processes``.
 Runs until the simulator reports the capture outcome (or a timeout), shuts down cleanly on Ctrl-C,
 prints a summary and exits non-zero when the capture failed.  DDS stays on this machine
 (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) on a domain of its own (``--domain-id``).
@@ -53,6 +55,10 @@ def _setup_environment(domain_id: int) -> None:
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     os.environ.pop("ROS_LOCALHOST_ONLY", None)
     os.environ["ROS_DOMAIN_ID"] = str(domain_id)
+    # Small matrices everywhere: one BLAS thread per process (planning and node processes inherit
+    # this; threads of a multi-threaded BLAS only contend on 2 cores).
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
 def default_bag_path(scenario_name: str, folder: Path = Path("bags")) -> Path:
@@ -100,13 +106,59 @@ class _Monitor:
                 self.done.set()
 
 
+EXECUTORS = ("per-node", "multi-threaded")
+
+
+class NodeSpinner:
+    """Spins the in-process nodes on executor threads.
+
+    ``per-node`` (default): one SingleThreadedExecutor per node, each on its own thread.  Every
+    callback of the suite is short (the heavy work runs on the nodes' own threads and processes),
+    and rclpy's MultiThreadedExecutor costs about a millisecond of Python per callback dispatch: at
+    the sensor rate times the real-time factor it lags, then drops best-effort measurements (seen:
+    the estimator fused 1576 of 2251 measurements and the run stalled; per-node: all of them).
+    ``multi-threaded``: one rclpy MultiThreadedExecutor for all nodes."""
+
+    def __init__(self, context: Any, kind: str = "per-node") -> None:
+        if kind not in EXECUTORS:
+            raise ValueError(f"executor '{kind}' unknown: use one of {', '.join(EXECUTORS)}")
+        self.context, self.kind = context, kind
+        self._executors: list[Any] = []
+        self._threads: list[threading.Thread] = []
+
+    def start(self, nodes: list[Any]) -> None:
+        from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+
+        if self.kind == "multi-threaded":
+            ex = MultiThreadedExecutor(num_threads=4, context=self.context)
+            for n in nodes:
+                ex.add_node(n)
+            self._executors = [ex]
+        else:
+            self._executors = []
+            for n in nodes:
+                ex = SingleThreadedExecutor(context=self.context)
+                ex.add_node(n)
+                self._executors.append(ex)
+        for ex in self._executors:
+            t = threading.Thread(target=ex.spin, daemon=True, name="executor")
+            t.start()
+            self._threads.append(t)
+
+    def stop(self) -> None:
+        for ex in self._executors:
+            ex.shutdown(timeout_sec=2)
+        for t in self._threads:
+            t.join(timeout=5)
+
+
 def run_suite(config: str | Path = DEFAULT_CONFIG, bag: str | Path | None = None,
               processes: bool = False, domain_id: int = 61, timeout: float = 300.0,
-              extra_ros_args: list[str] | None = None, quiet: bool = False) -> SuiteResult:
+              extra_ros_args: list[str] | None = None, quiet: bool = False,
+              executor: str = "per-node") -> SuiteResult:
     """Run the closed loop once; returns a SuiteResult (never raises for a failed capture)."""
     _setup_environment(domain_id)
     import rclpy
-    from rclpy.executors import MultiThreadedExecutor
     from rclpy.node import Node
     from rclpy.signals import SignalHandlerOptions
 
@@ -124,8 +176,7 @@ def run_suite(config: str | Path = DEFAULT_CONFIG, bag: str | Path | None = None
     cli = node_cli_args(config) + (extra_ros_args or [])
     children: list[subprocess.Popen] = []
     nodes: list[Any] = []
-    executor = MultiThreadedExecutor(num_threads=4, context=ctx)
-    spin_thread = None
+    spinner = NodeSpinner(ctx, executor)
     try:
         recorder = Recorder(bag_path, context=ctx)
         monitor_node = Node("capture_suite", context=ctx)
@@ -149,10 +200,7 @@ def run_suite(config: str | Path = DEFAULT_CONFIG, bag: str | Path | None = None
                 nodes.append(cls(context=ctx, cli_args=cli))
             sim = DynamicsSim(context=ctx, cli_args=cli + ["-p", "autostart:=false"])
             nodes.append(sim)
-        for n in nodes:
-            executor.add_node(n)
-        spin_thread = threading.Thread(target=executor.spin, daemon=True)
-        spin_thread.start()
+        spinner.start(nodes)
         # Start the clock only once the recorder and the nodes see each other (no lost messages)
         # and every node has said it is ready (the planner has built its OCP).
         _wait_for_graph(recorder, monitor_node, timeout=60.0)
@@ -201,9 +249,7 @@ def run_suite(config: str | Path = DEFAULT_CONFIG, bag: str | Path | None = None
             for n in nodes:  # in-process nodes: what they published, to check the bag against
                 for topic, count in published_counts(n).items():
                     result.published[topic] = result.published.get(topic, 0) + count
-        executor.shutdown(timeout_sec=2)
-        if spin_thread is not None:
-            spin_thread.join(timeout=5)
+        spinner.stop()
         for n in nodes:
             n.destroy_node()
         rclpy.try_shutdown(context=ctx)
@@ -309,6 +355,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--config", default=DEFAULT_CONFIG, help="scenario parameter file")
     p.add_argument("--bag", default=None, help="output MCAP (default bags/<scenario>-<time>.mcap)")
     p.add_argument("--processes", action="store_true", help="one process per node")
+    p.add_argument("--executor", choices=EXECUTORS, default="per-node",
+                   help="in one process: a single-threaded executor per node on its own thread "
+                   "(default) or one rclpy MultiThreadedExecutor for all")
     p.add_argument("--domain-id", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "61")),
                    help="ROS domain id (default: $ROS_DOMAIN_ID or 61)")
     p.add_argument("--timeout", type=float, default=300.0, help="wall-clock limit [s]")
@@ -320,7 +369,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         result = run_suite(args.config, args.bag, args.processes, args.domain_id, args.timeout,
-                           quiet=args.quiet)
+                           quiet=args.quiet, executor=args.executor)
     except ConfigError as exc:
         print(f"capture-suite: {exc}", file=sys.stderr)
         return 2
