@@ -356,8 +356,9 @@ def test_bad_input_on_every_topic_is_rejected_and_node_keeps_planning(harness: H
     # Too little time: t_f = now + 0.2 s.
     k = len(h.statuses())
     h.publish(CAPTURE_PREDICTION, prediction_msg(20.2, GRASP))
-    err = h.expect_error("no feasible plan", k, 30.0)
-    assert "20.2" in err["message"], err["message"]
+    # (the heartbeat may repeat the previous ERROR first: look for this one's own words)
+    err = h.expect_error("leaves", k, 30.0)
+    assert "no feasible plan" in err["message"] and "20.2" in err["message"], err["message"]
     msg = h.wait_trajectory(n_traj)
     check_hold(msg, THETA0)
     assert h.n_traj() == n_traj + 1
