@@ -78,7 +78,7 @@ def test_bag_has_every_message_and_opens_in_rosbags(run: SuiteResult) -> None:
 def test_replay_into_a_fresh_planner_reproduces_the_trajectory(run, ros_context, wait_for) -> None:
     """Replay the recorded estimates' downstream inputs (prediction, robot state, clock) into a new
     planner node: it publishes the trajectory the suite recorded."""
-    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
 
     from capture_msgs_py import TOPICS, trajectory_from_msg
@@ -93,7 +93,7 @@ def test_replay_into_a_fresh_planner_reproduces_the_trajectory(run, ros_context,
     got: list = []
     spec = TOPICS[PLANNER_TRAJECTORY]
     probe.create_subscription(spec.msg_type, spec.name, lambda m: got.append(m), spec.qos)
-    ex = MultiThreadedExecutor(num_threads=2, context=ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(planner)
     ex.add_node(probe)
     spin = threading.Thread(target=ex.spin, daemon=True)
