@@ -33,6 +33,7 @@ from sensor_msgs.msg import JointState
 
 from capture_msgs_py import (
     TOPICS,
+    all_finite,
     diagnostics,
     joint_state_from_msg,
     odometry_from_msg,
@@ -153,6 +154,9 @@ class Planner(Node):
             self.diag.publish(diagnostics.OK, "joint state received: planning the waiting request")
 
     def _on_base(self, msg: Odometry) -> None:
+        if not all_finite(msg):
+            self.diag.publish(diagnostics.ERROR, "base/odom: invalid pose ignored (NaN/inf)")
+            return
         od = odometry_from_msg(msg)
         q = np.asarray(od.quaternion, float)
         if not (np.all(np.isfinite(od.position)) and np.all(np.isfinite(q))) or \
@@ -165,12 +169,17 @@ class Planner(Node):
             self._base_pose = pose
 
     def _on_prediction(self, msg: Odometry) -> None:
-        t_f = time_to_seconds(msg.header.stamp)
-        od = odometry_from_msg(msg, twist_in_world=True)
-        r, v = np.asarray(od.position, float), np.asarray(od.linear, float)
-        if not (math.isfinite(t_f) and np.all(np.isfinite(r)) and np.all(np.isfinite(v))):
+        if not all_finite(msg):  # before any arithmetic on it
             self.diag.publish(diagnostics.ERROR, "capture prediction with NaN/inf ignored")
             return
+        t_f = time_to_seconds(msg.header.stamp)
+        q = msg.pose.pose.orientation
+        if abs(math.sqrt(q.x**2 + q.y**2 + q.z**2 + q.w**2) - 1.0) > 1e-3:
+            self.diag.publish(diagnostics.ERROR, "capture prediction: grasp orientation is not a "
+                              "unit quaternion; ignored")
+            return
+        od = odometry_from_msg(msg, twist_in_world=True)
+        r, v = np.asarray(od.position, float), np.asarray(od.linear, float)
         pred = _Prediction(t_f, r, v)
         with self._lock:
             if self._committed_start is not None and self._now() >= self._committed_start:
