@@ -7,15 +7,26 @@
 * ``ros_executor``: a ``SingleThreadedExecutor`` on ``ros_context`` spinning in a background
   thread; add nodes with ``ros_executor.add_node(node)``.
 * ``wait_for(predicate, timeout_s)``: poll a condition with a bounded timeout.
+
+Helpers for tests that build their own harness (import them: ``from conftest import ...``):
+
+* ``domain_ids(start, stop)``: a cycle of domain ids for one test file (keep it clear of 100-140).
+* ``ros_context_on(domain_id)``: a context manager yielding an initialised Context on that domain.
+* ``harness_on(make, domains)``: the body of a harness fixture (context, ``make(ctx)``, ``close()``).
+* ``spinning_executor(context, nodes)`` / ``spinning_multi_threaded_executor(context, num_threads,
+  nodes)``: a :class:`SpinningExecutor` with ``nodes`` added before its thread starts;
+  ``close()`` stops it, destroys its nodes and shuts the executor down.
 """
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import os
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
+from typing import Protocol, TypeVar
 
 import pytest
 
@@ -24,10 +35,23 @@ os.environ.pop("ROS_LOCALHOST_ONLY", None)
 
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import Executor, SingleThreadedExecutor
+from rclpy.executors import Executor, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
-_DOMAIN_IDS = itertools.cycle(range(100, 141))
+
+class _Closable(Protocol):
+    def close(self) -> None: ...
+
+
+H = TypeVar("H", bound=_Closable)
+
+
+def domain_ids(start: int, stop: int) -> Iterator[int]:
+    """Domain ids ``start`` .. ``stop - 1``, cycling (one range per test file keeps them apart)."""
+    return itertools.cycle(range(start, stop))
+
+
+_DOMAIN_IDS = domain_ids(100, 141)
 
 
 def wait_for(predicate: Callable[[], bool], timeout_s: float = 10.0, period_s: float = 0.01) -> bool:
@@ -59,6 +83,28 @@ def _make_context(domain_id: int) -> Context:
     return ctx
 
 
+@contextlib.contextmanager
+def ros_context_on(domain_id: int) -> Iterator[Context]:
+    """An initialised rclpy Context on ``domain_id``, shut down on exit."""
+    ctx = _make_context(domain_id)
+    try:
+        yield ctx
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+def harness_on(make: Callable[[Context], H], domains: Iterator[int]) -> Iterator[H]:
+    """For a harness fixture (``yield from harness_on(Harness, _DOMAINS)``): a context on the next
+    domain id of ``domains``, ``make(context)`` yielded, then its ``close()`` and the context's
+    shutdown."""
+    with ros_context_on(next(domains)) as ctx:
+        h = make(ctx)
+        try:
+            yield h
+        finally:
+            h.close()
+
+
 @pytest.fixture
 def ros_context_factory(ros_domain_id: int) -> Iterator[Callable[[], Context]]:
     """Factory of additional contexts on the test's domain; all shut down after the test."""
@@ -83,12 +129,17 @@ def ros_context(ros_domain_id: int) -> Iterator[Context]:
 
 
 class SpinningExecutor:
-    """An executor spun by a background thread until :meth:`stop`."""
+    """Any executor, spun by a background thread until :meth:`stop` (``nodes`` are added to it
+    before the thread starts)."""
 
-    def __init__(self, executor: Executor) -> None:
+    def __init__(self, executor: Executor, nodes: Iterable[object] = (),
+                 name: str = "test-executor") -> None:
         self.executor = executor
+        self._nodes: list[object] = []  # in the order added (the executor keeps a set)
+        for node in nodes:
+            self.add_node(node)
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._spin, name="test-executor", daemon=True)
+        self._thread = threading.Thread(target=self._spin, name=name, daemon=True)
         self._thread.start()
 
     def _spin(self) -> None:
@@ -97,9 +148,12 @@ class SpinningExecutor:
 
     def add_node(self, node: object) -> None:
         self.executor.add_node(node)
+        self._nodes.append(node)
 
     def remove_node(self, node: object) -> None:
         self.executor.remove_node(node)
+        if node in self._nodes:
+            self._nodes.remove(node)
 
     def stop(self, timeout_s: float = 5.0) -> None:
         """Stop spinning and join the thread (bounded)."""
@@ -107,10 +161,33 @@ class SpinningExecutor:
         self.executor.wake()
         self._thread.join(timeout_s)
 
+    def close(self, ignore_errors: bool = False) -> None:
+        """:meth:`stop`, destroy the nodes added to the executor (in the order added), shut the
+        executor down.  A node's failing ``destroy_node`` raises unless ``ignore_errors``."""
+        self.stop()
+        current = self.executor.get_nodes()
+        for node in [n for n in self._nodes if n in current] + [n for n in current
+                                                                 if n not in self._nodes]:
+            try:
+                node.destroy_node()
+            except Exception:
+                if not ignore_errors:
+                    raise
+        self.executor.shutdown(timeout_sec=2)
 
-def spinning_executor(context: Context) -> SpinningExecutor:
+
+def spinning_executor(context: Context, nodes: Iterable[object] = (),
+                      name: str = "test-executor") -> SpinningExecutor:
     """A SingleThreadedExecutor on ``context`` spinning in a background thread."""
-    return SpinningExecutor(SingleThreadedExecutor(context=context))
+    return SpinningExecutor(SingleThreadedExecutor(context=context), nodes, name)
+
+
+def spinning_multi_threaded_executor(context: Context, num_threads: int,
+                                     nodes: Iterable[object] = (),
+                                     name: str = "test-executor") -> SpinningExecutor:
+    """A MultiThreadedExecutor(num_threads) on ``context`` spinning in a background thread."""
+    return SpinningExecutor(MultiThreadedExecutor(num_threads=num_threads, context=context), nodes,
+                            name)
 
 
 @pytest.fixture
@@ -121,10 +198,4 @@ def ros_executor(ros_context: Context) -> Iterator[SpinningExecutor]:
     """
     ex = spinning_executor(ros_context)
     yield ex
-    ex.stop()
-    for node in list(ex.executor.get_nodes()):
-        try:
-            node.destroy_node()
-        except Exception:
-            pass
-    ex.executor.shutdown(timeout_sec=2)
+    ex.close(ignore_errors=True)

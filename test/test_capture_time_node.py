@@ -3,26 +3,18 @@ no prediction before convergence or for bad/unreachable estimates (rclpy, sim ti
 
 from __future__ import annotations
 
-import itertools
-import os
 import threading
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
-
-os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-
-import rclpy
+from conftest import domain_ids, harness_on, spinning_executor, wait_for
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.signals import SignalHandlerOptions
 from trajectory_msgs.msg import JointTrajectory
 
 from capture_msgs_py import (
@@ -46,21 +38,11 @@ from capture_planner.core.target import TargetProperties, TargetState, predict, 
 from capture_planner.nodes.capture_time import CaptureTime
 
 PAPER = Path(__file__).resolve().parents[1] / "config" / "paper_table1.yaml"
-_DOMAINS = itertools.cycle(range(156, 171))
+_DOMAINS = domain_ids(156, 171)
 SCEN = load_scenario(PAPER)
 PROPS = TargetProperties.from_scenario(SCEN)
 T0 = float(SCEN["sim.observation_time"])
 TRUTH_T0 = TargetState.from_scenario(SCEN)  # the target at t0 (sim time T0)
-
-
-def wait_for(pred: Callable[[], bool], timeout_s: float = 10.0) -> bool:
-    """Poll ``pred`` until true or the (bounded) timeout."""
-    deadline = time.monotonic() + timeout_s
-    while not pred():
-        if time.monotonic() > deadline:
-            return bool(pred())
-        time.sleep(0.005)
-    return True
 
 
 def estimate_msg(state: TargetState, stamp: float, pos_var: float = 0.0,
@@ -94,20 +76,11 @@ class Harness:
                                     TOPICS[CAPTURE_PREDICTION].qos)
         self.io.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diag,
                                     TOPICS[DIAGNOSTICS].qos)
-        self.executor = SingleThreadedExecutor(context=ctx)
-        self.executor.add_node(self.node)
-        self.executor.add_node(self.io)
-        self._stop = threading.Event()
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
+        self.spin = spinning_executor(ctx, (self.node, self.io))
         assert wait_for(lambda: self.state_pub.get_subscription_count() > 0
                         and self.plan_pub.get_subscription_count() > 0
                         and self.io.count_publishers(CAPTURE_PREDICTION) > 0
                         and self.clock_pub.get_subscription_count() > 0, 10.0)
-
-    def _spin(self) -> None:
-        while not self._stop.is_set() and self.executor.context.ok():
-            self.executor.spin_once(timeout_sec=0.05)
 
     def _on_pred(self, msg: Odometry) -> None:
         with self.lock:
@@ -141,24 +114,12 @@ class Harness:
             return self.diags[-1]
 
     def close(self) -> None:
-        self._stop.set()
-        self.executor.wake()
-        self.thread.join(5.0)
-        self.node.destroy_node()
-        self.io.destroy_node()
-        self.executor.shutdown(timeout_sec=2)
+        self.spin.close()
 
 
 @pytest.fixture
 def harness() -> Iterator[Harness]:
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=next(_DOMAINS), signal_handler_options=SignalHandlerOptions.NO)
-    h = Harness(ctx)
-    try:
-        yield h
-    finally:
-        h.close()
-        rclpy.try_shutdown(context=ctx)
+    yield from harness_on(Harness, _DOMAINS)
 
 
 def test_paper_capture_time_and_grasp_point(harness: Harness) -> None:

@@ -2,26 +2,18 @@
 
 from __future__ import annotations
 
-import itertools
-import os
 import threading
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
-
-os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-
-import rclpy
+from conftest import domain_ids, harness_on, spinning_executor, wait_for
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.signals import SignalHandlerOptions
 
 from capture_msgs_py import (
     TOPICS,
@@ -37,18 +29,8 @@ from capture_planner.core.target import TargetState, propagate, quat_multiply
 from capture_planner.nodes.target_estimator import TargetEstimator
 
 PAPER = Path(__file__).resolve().parents[1] / "config" / "paper_table1.yaml"
-_DOMAINS = itertools.cycle(range(141, 156))
+_DOMAINS = domain_ids(141, 156)
 RATE = 20.0
-
-
-def wait_for(pred: Callable[[], bool], timeout_s: float = 10.0) -> bool:
-    """Poll ``pred`` until true or the (bounded) timeout."""
-    deadline = time.monotonic() + timeout_s
-    while not pred():
-        if time.monotonic() > deadline:
-            return bool(pred())
-        time.sleep(0.005)
-    return True
 
 
 class Harness:
@@ -73,20 +55,11 @@ class Harness:
         self.io.create_subscription(Odometry, TARGET_STATE, self._on_state, TOPICS[TARGET_STATE].qos)
         self.io.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diag,
                                     TOPICS[DIAGNOSTICS].qos)
-        self.executor = SingleThreadedExecutor(context=ctx)
-        self.executor.add_node(self.node)
-        self.executor.add_node(self.io)
-        self._stop = threading.Event()
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
+        self.spin = spinning_executor(ctx, (self.node, self.io))
         assert wait_for(lambda: self.meas_pub.get_subscription_count() > 0
                         and self.io.count_publishers(TARGET_STATE) > 0
                         and self.clock_pub.get_subscription_count() > 0, 10.0)
         self.t = 0.0
-
-    def _spin(self) -> None:
-        while not self._stop.is_set() and self.executor.context.ok():
-            self.executor.spin_once(timeout_sec=0.05)
 
     def _on_state(self, msg: Odometry) -> None:
         with self.lock:
@@ -127,24 +100,12 @@ class Harness:
             return self.diags[-1]
 
     def close(self) -> None:
-        self._stop.set()
-        self.executor.wake()
-        self.thread.join(5.0)
-        self.node.destroy_node()
-        self.io.destroy_node()
-        self.executor.shutdown(timeout_sec=2)
+        self.spin.close()
 
 
 @pytest.fixture
 def harness() -> Iterator[Harness]:
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=next(_DOMAINS), signal_handler_options=SignalHandlerOptions.NO)
-    h = Harness(ctx)
-    try:
-        yield h
-    finally:
-        h.close()
-        rclpy.try_shutdown(context=ctx)
+    yield from harness_on(Harness, _DOMAINS)
 
 
 def paper_truth() -> tuple[TargetState, object]:

@@ -9,27 +9,18 @@ t_f = t0 + 4 s, joint limits +-pi/2, torque limits +-3 N m, arm reach 2 m from j
 
 from __future__ import annotations
 
-import itertools
 import math
-import os
 import threading
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
-
-os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-os.environ.pop("ROS_LOCALHOST_ONLY", None)
-
-import rclpy
+from conftest import domain_ids, harness_on, spinning_multi_threaded_executor, wait_for
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rclpy.context import Context
-from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
 from trajectory_msgs.msg import JointTrajectory
 
 from capture_msgs_py import (
@@ -58,7 +49,7 @@ from capture_planner.nodes.planner import Planner
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "paper_table1.yaml"
 SCEN = load_scenario(CONFIG)
-_DOMAINS = itertools.cycle(range(171, 186))
+_DOMAINS = domain_ids(171, 186)
 
 # Paper scenario facts (independent of the planner's code).  t0 is the scenario's observation time
 # (the input config's sim.observation_time: 30 s in the committed paper config); the capture is
@@ -75,16 +66,6 @@ SOLVER_TOL_POS = 1e-5   # rad (IPOPT tolerance 1e-6 on a well-scaled problem)
 SOLVER_TOL_TAU = 1e-4   # N m
 
 
-def wait_for(pred: Callable[[], bool], timeout_s: float = 10.0) -> bool:
-    """Poll ``pred`` until true or the (bounded) timeout."""
-    deadline = time.monotonic() + timeout_s
-    while not pred():
-        if time.monotonic() > deadline:
-            return bool(pred())
-        time.sleep(0.005)
-    return True
-
-
 @pytest.fixture(scope="module")
 def offline_plan() -> Iterator[Plan]:
     """The core's plan of the paper scenario, computed offline (no ROS)."""
@@ -98,9 +79,8 @@ def offline_plan() -> Iterator[Plan]:
 class Harness:
     """A planner node plus a test node publishing its inputs and recording its outputs."""
 
-    def __init__(self, domain: int) -> None:
-        self.ctx = Context()
-        rclpy.init(context=self.ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
+    def __init__(self, ctx: Context) -> None:
+        self.ctx = ctx
         self.planner = Planner(context=self.ctx, cli_args=[
             "--ros-args", "--params-file", str(CONFIG), "-p", "use_sim_time:=true",
             "-p", f"config_file:={CONFIG}"])
@@ -114,12 +94,8 @@ class Harness:
                                     TOPICS[PLANNER_TRAJECTORY].qos)
         self.io.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diag,
                                     TOPICS[DIAGNOSTICS].qos)
-        self.executor = MultiThreadedExecutor(num_threads=3, context=self.ctx)
-        self.executor.add_node(self.planner)
-        self.executor.add_node(self.io)
-        self._stop = threading.Event()
-        self.thread = threading.Thread(target=self._spin, name="planner-test-spin", daemon=True)
-        self.thread.start()
+        self.spin = spinning_multi_threaded_executor(self.ctx, 3, (self.planner, self.io),
+                                                     name="planner-test-spin")
         assert wait_for(lambda: all(p.get_subscription_count() > 0 for p in self.pubs.values())
                         and self.io.count_publishers(PLANNER_TRAJECTORY) > 0, 10.0), \
             "planner did not subscribe / advertise"
@@ -127,10 +103,6 @@ class Harness:
         assert wait_for(lambda: any(d["message"] == "ready, waiting for a capture prediction"
                                     and d["level"] == diagnostics.OK for d in self.statuses()),
                         5.0), "no 'ready' status on /diagnostics"
-
-    def _spin(self) -> None:
-        while not self._stop.is_set() and self.ctx.ok():
-            self.executor.spin_once(timeout_sec=0.05)
 
     def _on_traj(self, msg: JointTrajectory) -> None:
         with self.lock:
@@ -190,22 +162,12 @@ class Harness:
 
     def close(self) -> None:
         self.planner.close()
-        self._stop.set()
-        self.executor.wake()
-        self.thread.join(5.0)
-        self.planner.destroy_node()
-        self.io.destroy_node()
-        self.executor.shutdown(timeout_sec=2)
-        rclpy.try_shutdown(context=self.ctx)
+        self.spin.close()
 
 
 @pytest.fixture
 def harness() -> Iterator[Harness]:
-    h = Harness(next(_DOMAINS))
-    try:
-        yield h
-    finally:
-        h.close()
+    yield from harness_on(Harness, _DOMAINS)
 
 
 def prediction_msg(t_f: float, position: np.ndarray, velocity: np.ndarray | None = None) -> Odometry:
