@@ -90,3 +90,11 @@ def test_every_node_starts_from_the_install(install: Path, ros_context, wait_for
     # SIGINT is a clean stop, not a crash (rclpy's default handler raises KeyboardInterrupt).
     codes = {n: p.returncode for n, p in procs.items()}
     assert all(c in (0, -signal.SIGINT, 130) for c in codes.values()), codes
+
+
+def test_console_scripts_in_the_venv() -> None:
+    """Here (no ros2cli) the same nodes and tools run as console scripts next to the venv's python
+    (setup.cfg's script_dir is for colcon's lib/capture_planner layout only)."""
+    bindir = Path(sys.executable).parent
+    missing = [exe for exe in NODES + TOOLS if not (bindir / exe).is_file()]
+    assert not missing, f"console scripts missing from {bindir}: {missing}"
