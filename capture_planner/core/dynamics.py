@@ -256,7 +256,6 @@ class FreeFloatingDynamics:
         result is identically zero); ``about='joint1'``: Eq. 12 about the arm's root joint.
         Both include the gyroscopic w x I w term that the paper's Eq. 12-13 omit (zero in the planar
         case).  Depends on (q, v, dv)."""
-        a_full = []
         f = ca.SX.zeros(3)
         tau = ca.SX.zeros(3)
         if about == "base_com":
@@ -276,7 +275,6 @@ class FreeFloatingDynamics:
             Iw = self._world_inertia(i)
             f -= m * a
             tau -= Iw @ alpha + ca.cross(k.w, Iw @ k.w) + ca.cross(k.c - point, m * a)
-            a_full.append(a)
         w = ca.vertcat(f, tau)
         return w[[0, 1, 5]] if self.model.planar else w
 
