@@ -3,6 +3,7 @@ interrupted, leaves no worker process behind and writes no half plan file."""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -56,8 +57,11 @@ def test_ctrl_c_during_sampling(tmp_path: Path) -> None:
             proc.wait()
     assert "interrupted" in out.lower(), out[-2000:]
     assert "Traceback" not in out, out[-2000:]
-    assert proc.returncode == 130  # the shell convention for SIGINT
-    assert not plan.exists()
+    # 130 (the shell's SIGINT convention) when interrupted outside the sampling, 1 ("no plan") when
+    # the sampler stopped with the samples solved so far; never a half plan passed off as a plan.
+    assert proc.returncode in (1, 130), (proc.returncode, out[-2000:])
+    if plan.exists():
+        assert json.loads(plan.read_text())["summary"]["status"].startswith("interrupted")
     # No sample worker survives its parent.
     time.sleep(0.5)
     alive = [p for p in workers if Path(f"/proc/{p}").exists()
