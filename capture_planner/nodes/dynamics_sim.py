@@ -26,6 +26,7 @@ from capture_msgs_py import (
     odometry_to_msg,
     pose_stamped_to_msg,
     pose_with_covariance_to_msg,
+    quaternion_to_rotation_matrix,
     trajectory_from_msg,
     wrench_stamped_to_msg,
     yaw_to_quaternion,
@@ -207,8 +208,7 @@ class DynamicsSim(Node):
         self.pubs[END_EFFECTOR_POSE].publish(pose_stamped_to_msg(t, WORLD, r_e, rot_to_quat(R_e)))
         w = world.reaction_wrench()
         force, torque = (np.r_[w[0], w[1], 0.0], np.r_[0.0, 0.0, w[2]]) if m.planar else (w[:3], w[3:])
-        R0 = (np.array([[np.cos(q[2]), -np.sin(q[2]), 0], [np.sin(q[2]), np.cos(q[2]), 0], [0, 0, 1]])
-              if m.planar else np.asarray(world.dyn.f_body_poses(q)[2])[:, :3])
+        R0 = quaternion_to_rotation_matrix(quat)  # base_link -> world
         self.pubs[BASE_REACTION_WRENCH].publish(wrench_stamped_to_msg(t, BASE_LINK, R0.T @ force,
                                                                       R0.T @ torque))
         tgt = world.target

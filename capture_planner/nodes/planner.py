@@ -19,7 +19,6 @@ trajectory (the arm keeps its position) and an ERROR status with the reason.
 
 from __future__ import annotations
 
-import math
 import threading
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -37,6 +36,7 @@ from capture_msgs_py import (
     diagnostics,
     joint_state_from_msg,
     odometry_from_msg,
+    quaternion_norm_ok,
     quaternion_to_yaw,
     time_to_seconds,
     trajectory_to_msg,
@@ -157,12 +157,12 @@ class Planner(Node):
         if not all_finite(msg):
             self.diag.publish(diagnostics.ERROR, "base/odom: invalid pose ignored (NaN/inf)")
             return
+        if not quaternion_norm_ok(msg.pose.pose.orientation):
+            self.diag.publish(diagnostics.ERROR, "base/odom: invalid pose ignored (not a unit "
+                              "quaternion)")
+            return
         od = odometry_from_msg(msg)
         q = np.asarray(od.quaternion, float)
-        if not (np.all(np.isfinite(od.position)) and np.all(np.isfinite(q))) or \
-                abs(np.linalg.norm(q) - 1.0) > 1e-3:
-            self.diag.publish(diagnostics.ERROR, "base/odom: invalid pose ignored")
-            return
         pose = np.r_[od.position[:2], quaternion_to_yaw(q)] if self.dyn.model.planar \
             else np.r_[od.position, q]
         with self._lock:
@@ -173,8 +173,7 @@ class Planner(Node):
             self.diag.publish(diagnostics.ERROR, "capture prediction with NaN/inf ignored")
             return
         t_f = time_to_seconds(msg.header.stamp)
-        q = msg.pose.pose.orientation
-        if abs(math.sqrt(q.x**2 + q.y**2 + q.z**2 + q.w**2) - 1.0) > 1e-3:
+        if not quaternion_norm_ok(msg.pose.pose.orientation):
             self.diag.publish(diagnostics.ERROR, "capture prediction: grasp orientation is not a "
                               "unit quaternion; ignored")
             return

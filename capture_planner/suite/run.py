@@ -297,8 +297,9 @@ def _wait_for_graph(recorder: Any, monitor: Any, timeout: float) -> None:
     deadline = time.monotonic() + timeout
     wanted = (CLOCK, JOINT_STATES, TARGET_STATE, PLANNER_TRAJECTORY)
     while time.monotonic() < deadline:
+        matched = recorder.matched_publishers()
         if all(monitor.count_publishers(t) > 0 for t in wanted) and all(
-                s.get_publisher_count() > 0 for s in recorder._subs if s.topic_name in wanted):
+                matched.get(t, 0) > 0 for t in wanted):
             time.sleep(0.3)
             return
         time.sleep(0.05)
