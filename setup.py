@@ -32,11 +32,14 @@ setup(
             "planner = capture_planner.nodes.planner:main",
             "dynamics_sim = capture_planner.nodes.dynamics_sim:main",
             "recorder = capture_planner.nodes.recorder:main",
+            "live_view = capture_planner.nodes.live_view:main",
             # Tools
             "capture-suite = capture_planner.suite.run:main",
             "capture-replay = capture_planner.suite.replay:main",
             "capture-report = capture_planner.suite.report:main",
             "capture-plan = capture_planner.cli:main",
+            "capture-sim = capture_planner.sim_cli:main",
+            "capture-campaign = capture_planner.campaign.cli:main",
         ],
     },
 )

@@ -5,7 +5,7 @@ moment the arm applies to the base about the base COM (Eq. 13), subject to the f
 dynamics (Eq. 10), joint-angle and torque boxes, theta(t0) = theta_0 (from IK of r_e0 at the base
 pose at t0), zero joint rates at both ends and the end-effector position r_e(t_f) = r_ef.
 
-Transcription (see /work/shared/notes/planning-speed.md):
+Transcription (measured alternatives and their costs: bench/bench_planner.py):
 
 * The base attitude stays a coordinate: the final boundary is an end-effector *position*, and the
   base attitude at t_f is path dependent (non-holonomic), so it must be part of the state.
