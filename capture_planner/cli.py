@@ -95,20 +95,26 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     capture = CaptureInfo(float(pred.t_f), np.asarray(pred.grasp_position, float).tolist(),
                           np.asarray(pred.grasp_velocity, float).tolist(), float(pred.cos_beta))
+    t_setup = time.perf_counter()
     ocp = CaptureOCP(dyn, OCPSettings.from_scenario(scenario))
+    ocp._solver(False)
+    ocp._solver(True)
+    setup_time = time.perf_counter() - t_setup
     try:
         plan = build_plan(ocp, theta0, pred.grasp_position[:2], float(pred.t_f), capture, pose0,
                           samples=samples, sampler=sampler, seed=seed,
                           sigma_initial=scenario["planner.sigma_initial"],
                           sigma_final=scenario["planner.sigma_final"], workers=workers,
-                          progress=not args.quiet and sys.stderr.isatty())
+                          progress=not args.quiet and sys.stderr.isatty(),
+                          setup_time=setup_time)
     except KeyboardInterrupt:
         print("capture-plan: interrupted", file=sys.stderr)
         return 130
     s = plan.summary
     print(f"plan: {s.status}")
     if plan.ok:
-        print(f"  sampler {s.sampler}, samples {s.samples}, wall {s.solve_time_s:.3f} s, "
+        print(f"  sampler {s.sampler}, samples {s.samples}, wall {s.solve_time_s:.3f} s (setup "
+              f"{s.setup_time_s:.2f} s), "
               f"rows {len(plan.t)}, tau interpolation {plan.tau_interpolation}")
         print(f"  theta(t0) = {np.round(plan.theta[0], 4).tolist()} rad, theta(t_f) = "
               f"{np.round(plan.theta[-1], 4).tolist()} rad")

@@ -39,13 +39,15 @@ def nominal(ocp20):
     return best
 
 
-def simulate_plan(dyn, t, tau, theta0, duration, step=2.5e-4):
-    """Re-simulate torques (linear interpolation, as the plan declares) on the full model."""
+def simulate_plan(dyn, t, tau, theta0, duration, step=2.5e-4, dtheta0=None):
+    """Re-simulate torques (linear interpolation, as the plan declares) on the full model, from
+    rest or from joint rates ``dtheta0`` (base velocity from zero momentum)."""
     interp = ca.interpolant("tau", "linear", [t], np.asarray(tau).T.ravel(order="F"))
     ts, xs = ca.MX.sym("t"), ca.MX.sym("x", dyn.nq + dyn.nv)
     policy = ca.Function("policy", [ts, xs], [interp(ts)])
     sim = Simulator(dyn, max_step=step)
-    return sim.rollout(dyn.state(theta0), 0.0, duration, policy=policy, output_step=0.01)
+    return sim.rollout(dyn.state(theta0, dtheta0), 0.0, duration, policy=policy,
+                       output_step=0.01)
 
 
 def test_resimulated_torques_reach_grasp_point_and_stop(dyn, nominal):
@@ -107,6 +109,55 @@ def test_warm_started_perturbed_solves_are_physical(dyn, ocp20, nominal):
         _, r_e, v_e, _ = dyn.f_end_effector(q, v)
         assert np.linalg.norm(np.asarray(r_e).ravel()[:2] - rf) < 1e-3
         assert np.linalg.norm(np.asarray(v_e).ravel()[:2]) < 1e-3
+
+
+def test_plan_from_a_moving_start_reaches_the_grasp_point(dyn, ocp20, nominal):
+    """Initial joint rates are an NLP parameter: a cold solve, a warm start from the rest-start
+    nominal and the planner's samples honour them; re-simulated from the moving state on the full
+    model the torques reach the grasp point and stop."""
+    dtheta0 = np.array([-0.03, 0.03])  # small: the paper arm saturates its 3 N m at rest
+    cold, _ = ocp20.solve_branches(THETA0, R_EF, T_F, dtheta0=dtheta0)
+    warm = ocp20.solve(THETA0, R_EF, T_F, dtheta0=dtheta0, guess=nominal)
+    for r in (cold, warm):
+        assert r.ok, r.reason
+        assert np.allclose(r.theta_dot[0], dtheta0, atol=1e-9)
+        assert np.allclose(r.theta_dot[-1], 0.0, atol=1e-9)
+    assert warm.cost == pytest.approx(cold.cost, rel=1e-4)
+    assert abs(cold.cost - nominal.cost) > 1e-3 * nominal.cost  # the rates change the optimum
+    _, X, _ = simulate_plan(dyn, warm.t, warm.tau, THETA0, T_F, dtheta0=dtheta0)
+    q, v = X[-1, :dyn.nq], X[-1, dyn.nq:]
+    _, r_e, v_e, _ = dyn.f_end_effector(q, v)
+    assert np.linalg.norm(np.asarray(r_e).ravel()[:2] - R_EF) < 1e-3
+    assert np.linalg.norm(np.asarray(v_e).ravel()[:2]) < 1e-3
+    # momentum stays zero from the moving start (the base moves with the arm from t0)
+    assert np.allclose(np.asarray(dyn.f_momentum(q, v)).ravel(), 0.0, atol=1e-6)
+
+
+def test_planner_samples_start_from_the_measured_rates(dyn):
+    """CapturePlanner with sigma points: every sample and the expected trajectory start with the
+    requested joint rates; setup and solve times are reported apart."""
+    from capture_planner.core.planning import CapturePlanner, PlanRequest
+
+    s = load_scenario(CUBE).with_overrides(**{"planner.intervals": 12, "planner.samples": 1,
+                                              "planner.sampler": "sigma", "planner.workers": 1,
+                                              "planner.tolerance": 1e-8})
+    cp = CapturePlanner(s, dyn)
+    try:
+        dtheta0 = np.array([-0.03, 0.03])
+        plan = cp.plan(PlanRequest(THETA0.copy(), R_EF.copy(), T_F, np.zeros(3),
+                                   theta_dot0=dtheta0))
+        assert plan.ok, plan.summary.status
+        assert np.allclose(plan.theta_dot[0], dtheta0, atol=1e-9)
+        sols = plan.extra["stochastic"].solutions
+        ok = [x for x in sols if x.status == "ok"]
+        assert len(sols) == 9 and len(ok) >= 5  # some 2-sigma samples exceed the 3 N m limits
+        assert all(np.allclose(x.theta_dot[0], dtheta0, atol=1e-9) for x in ok)
+        assert plan.summary.setup_time_s > 0 and plan.summary.solve_time_s > 0
+        bad = cp.plan(PlanRequest(THETA0.copy(), R_EF.copy(), T_F, np.zeros(3),
+                                  theta_dot0=np.array([np.nan, 0.0])))
+        assert not bad.ok and bad.summary.status.startswith("invalid")
+    finally:
+        cp.close()
 
 
 ROTOR_URDF = """<?xml version="1.0"?>

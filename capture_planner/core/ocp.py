@@ -78,7 +78,7 @@ class OCPResult:
     ``q`` rows [x, y, yaw, theta...] (world, base_link origin = base COM), ``v`` rows
     [vx, vy, wz, dtheta...], ``dv`` rows (accelerations), ``tau`` [N m] at the knots (linear in
     between), ``tau_r`` reaction torque on the base about its COM [N m].  ``status`` is "ok" or a
-    failure kind ("out_of_reach", "infeasible", "failed"), with ``reason`` in words."""
+    failure kind ("out_of_reach", "infeasible", "failed", "invalid"), with ``reason`` in words."""
 
     status: str
     reason: str = ""
@@ -299,20 +299,25 @@ class CaptureOCP:
 
     # ------------------------------------------------------------------ guesses
     def initial_guess(self, theta0: np.ndarray, theta_f: np.ndarray, horizon: float,
-                      yaw0: float = 0.0) -> np.ndarray:
-        """Smooth rest-to-rest guess: quintic blend of theta from theta0 to theta_f, yaw constant,
-        base rate from zero momentum, torques by the reduced dynamics."""
+                      yaw0: float = 0.0, dtheta0: np.ndarray | None = None) -> np.ndarray:
+        """Smooth guess: quintic from (theta0, dtheta0, 0) to (theta_f, 0, 0), yaw constant, base
+        rate from zero momentum, torques by the reduced dynamics."""
         K = self.K
         s = np.linspace(0, 1, K)
         b = 10 * s**3 - 15 * s**4 + 6 * s**5
         db = (30 * s**2 - 60 * s**3 + 30 * s**4) / horizon
         ddb = (60 * s - 180 * s**2 + 120 * s**3) / horizon**2
+        # quintic with unit initial slope, zero acceleration at both ends, zero at s = 1
+        v0 = np.zeros(self.n) if dtheta0 is None else np.asarray(dtheta0, float)
+        c = horizon * (s - 6 * s**3 + 8 * s**4 - 3 * s**5)
+        dc = 1 - 18 * s**2 + 32 * s**3 - 15 * s**4
+        ddc = (-36 * s + 96 * s**2 - 60 * s**3) / horizon
         dthf = np.asarray(theta_f) - np.asarray(theta0)
         Z = np.zeros((self.nz, K))
         for k in range(K):
-            th = theta0 + b[k] * dthf
-            dth = db[k] * dthf
-            ddth = ddb[k] * dthf
+            th = theta0 + b[k] * dthf + c[k] * v0
+            dth = db[k] * dthf + dc[k] * v0
+            ddth = ddb[k] * dthf + ddc[k] * v0
             w = float(self.f_w(yaw0, th, dth))
             Q = np.asarray(self.f_dyn(yaw0, th, w, dth, np.r_[0.0, ddth])).ravel()
             Z[:, k] = np.r_[yaw0, th, w, dth, 0.0, ddth, np.clip(Q[1:], -self.effort, self.effort)]
@@ -326,6 +331,27 @@ class CaptureOCP:
         dth0 = np.zeros(self.n) if dtheta0 is None else np.asarray(dtheta0, float)
         return np.r_[np.asarray(theta0, float), dth0, pose0, np.asarray(r_ef, float)[:2], horizon]
 
+    def _invalid(self, theta0: Any, r_ef: Any, horizon: Any, base_pose0: Any,
+                 dtheta0: Any) -> OCPResult | None:
+        """An ``invalid`` result naming the bad input (wrong size or not finite), else None."""
+        n = self.n
+        checks = [("theta0", theta0, n), ("grasp point", r_ef, None), ("horizon", horizon, 1)]
+        if base_pose0 is not None and len(base_pose0) != 0:
+            checks.append(("base pose at t0", base_pose0, 3))
+        if dtheta0 is not None:
+            checks.append(("joint rates at t0", dtheta0, n))
+        for what, val, size in checks:
+            try:
+                a = np.asarray(val, float).ravel()
+            except (TypeError, ValueError):
+                return OCPResult("invalid", f"{what}: not a numeric vector")
+            if size is not None and a.size != size or size is None and a.size < self.kin.dim:
+                return OCPResult("invalid", f"{what}: expected {size or self.kin.dim} entries, "
+                                 f"got {a.size}")
+            if not np.all(np.isfinite(a)):
+                return OCPResult("invalid", f"{what}: not finite ({a.tolist()})")
+        return None
+
     def solve(self, theta0: np.ndarray, r_ef: np.ndarray, horizon: float,
               base_pose0: np.ndarray | None = None, dtheta0: np.ndarray | None = None,
               guess: OCPResult | np.ndarray | None = None, theta_f_guess: np.ndarray | None = None,
@@ -333,6 +359,9 @@ class CaptureOCP:
         """Solve once from one initial guess: a previous ``OCPResult`` (warm start, primal and dual),
         a primal vector, or a blend towards ``theta_f_guess`` (cold start)."""
         t_start = time.perf_counter()
+        bad = self._invalid(theta0, r_ef, horizon, base_pose0, dtheta0)
+        if bad is not None:
+            return bad
         p = self.parameters(theta0, r_ef, horizon, base_pose0, dtheta0)
         theta0 = p[:self.n]
         if not horizon > 0:
@@ -367,7 +396,8 @@ class CaptureOCP:
         elif isinstance(guess, np.ndarray):
             args["x0"] = guess
         else:
-            args["x0"] = self.initial_guess(theta0, theta_f_guess, horizon, p[2 * self.n + 2])
+            args["x0"] = self.initial_guess(theta0, theta_f_guess, horizon, p[2 * self.n + 2],
+                                            p[self.n:2 * self.n])
         solver = self._solver(warm)
         sol = solver(**args)
         stats = solver.stats()
@@ -437,6 +467,9 @@ class CaptureOCP:
         pose: attitude of t0, system COM fixed); keeps the feasible solution of least cost.
         Returns (best, all results)."""
         t_start = time.perf_counter()
+        bad = self._invalid(theta0, r_ef, horizon, base_pose0, dtheta0)
+        if bad is not None:
+            return bad, []
         p = self.parameters(theta0, r_ef, horizon, base_pose0, dtheta0)
         com = np.asarray(self.dyn.f_com(np.r_[p[2 * self.n:2 * self.n + 3], p[:self.n]])).ravel()
         branches = self.kin.ik_fixed_com(r_ef, p[2 * self.n + 2], com, reference=p[:self.n])

@@ -18,7 +18,9 @@ PLAN_KEYS = ("t", "theta", "theta_dot", "theta_ddot", "tau", "tau_interpolation"
              "end_effector", "capture", "summary")
 CAPTURE_KEYS = ("t_f", "grasp_position", "grasp_velocity", "cos_beta")
 SUMMARY_KEYS = ("cost", "max_base_attitude_change", "ee_error_tf", "tau_saturated", "solve_time_s",
-                "samples", "sampler", "status")
+                "samples", "sampler", "status", "setup_time_s")
+# keys a reader accepts missing (files written before they existed), with the value assumed
+OPTIONAL_SUMMARY_KEYS = {"setup_time_s": 0.0}
 INTERPOLATIONS = ("zoh", "linear")
 
 
@@ -40,8 +42,9 @@ class CaptureInfo:
 @dataclass
 class PlanSummary:
     """cost J = int tau_r^2 dt [N^2 m^2 s]; max |yaw(t) - yaw(t0)| [rad]; |r_e(t_f) - r_ef| per axis
-    [m]; per-joint torque saturation; wall time [s]; number of boundary samples (0: nominal);
-    sampler ('none' for nominal); status ('ok' or '<kind>: <reason>')."""
+    [m]; per-joint torque saturation; wall time of this request (nominal + samples) [s]; number of
+    boundary samples (0: nominal); sampler ('none' for nominal); status ('ok' or
+    '<kind>: <reason>'); one-time construction of the solvers (not part of this request) [s]."""
 
     cost: float
     max_base_attitude_change: float
@@ -51,6 +54,7 @@ class PlanSummary:
     samples: int
     sampler: str
     status: str
+    setup_time_s: float = 0.0
 
 
 @dataclass
@@ -102,13 +106,16 @@ class Plan:
                         "tau_saturated": [bool(x) for x in self.summary.tau_saturated],
                         "solve_time_s": float(self.summary.solve_time_s),
                         "samples": int(self.summary.samples), "sampler": str(self.summary.sampler),
-                        "status": str(self.summary.status)},
+                        "status": str(self.summary.status),
+                        "setup_time_s": float(self.summary.setup_time_s)},
         }
 
     @classmethod
     def from_dict(cls, doc: dict[str, Any]) -> Plan:
         _keys(doc, PLAN_KEYS, "plan")
         _keys(doc["capture"], CAPTURE_KEYS, "capture")
+        if isinstance(doc["summary"], dict):
+            doc = {**doc, "summary": {**OPTIONAL_SUMMARY_KEYS, **doc["summary"]}}
         _keys(doc["summary"], SUMMARY_KEYS, "summary")
         if doc["tau_interpolation"] not in INTERPOLATIONS:
             raise PlanFormatError(f"plan key 'tau_interpolation': must be one of {INTERPOLATIONS}")

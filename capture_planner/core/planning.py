@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import atexit
 import math
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -28,7 +29,10 @@ from .sampling import SampleSolver, build_plan
 @dataclass(frozen=True)
 class PlanRequest:
     """Boundary of one plan: joint angles at t0 [rad], grasp point in world [m], horizon
-    t_f - t0 [s], base pose at t0 (planar [x, y, yaw]), grasp point velocity at t_f [m/s]."""
+    t_f - t0 [s], base pose at t0 (planar [x, y, yaw]; free root [x, y, z, qx, qy, qz, qw] of
+    base_link in world), grasp point velocity at t_f [m/s], cos(beta) of Eq. 8, measured joint
+    rates at t0 [rad/s] (None: zero; replanning starts from a moving arm) and the target attitude
+    at t_f [qx, qy, qz, qw] (world; used by the approach cone)."""
 
     theta0: np.ndarray
     grasp_position: np.ndarray
@@ -36,12 +40,15 @@ class PlanRequest:
     base_pose0: np.ndarray | None = None
     grasp_velocity: np.ndarray | None = None
     cos_beta: float = math.nan
+    theta_dot0: np.ndarray | None = None
+    grasp_orientation: np.ndarray | None = None
 
 
 class CapturePlanner:
     """Builds the OCP (and the sample worker processes) once; ``plan`` is then cheap to call."""
 
     def __init__(self, scenario: Scenario, dynamics: FreeFloatingDynamics | None = None) -> None:
+        t_setup = time.perf_counter()
         self.scenario = scenario
         self.dyn = dynamics or dynamics_from_scenario(scenario)
         self.ocp: CaptureOCP = ocp_from_scenario(scenario, self.dyn)
@@ -53,6 +60,7 @@ class CapturePlanner:
         # Build both IPOPT instances (cold and warm-start options) now, not in the first replan.
         self.ocp._solver(False)
         self.ocp._solver(True)
+        self.setup_time = time.perf_counter() - t_setup  # [s] one-time construction
 
     def close(self) -> None:
         """Stop the worker processes."""
@@ -60,19 +68,20 @@ class CapturePlanner:
 
     def nominal(self, request: PlanRequest) -> OCPResult:
         """Nominal OCP: warm start from the previous nominal, else (or on failure) every IK branch."""
-        pose0 = request.base_pose0
+        pose0, dtheta0 = request.base_pose0, request.theta_dot0
         if self._previous is not None and self._previous.ok:
             warm = self.ocp.solve(request.theta0, request.grasp_position, request.horizon, pose0,
-                                  guess=self._previous)
+                                  dtheta0, guess=self._previous)
             if warm.ok:
                 return warm
         best, _ = self.ocp.solve_branches(request.theta0, request.grasp_position, request.horizon,
-                                          pose0)
+                                          pose0, dtheta0)
         return best
 
     def plan(self, request: PlanRequest) -> Plan:
         """The plan for one boundary (status in ``plan.summary.status``; never raises for an
         infeasible request)."""
+        t_start = time.perf_counter()
         s = self.scenario
         r = np.asarray(request.grasp_position, float)
         v = np.zeros(3) if request.grasp_velocity is None else np.asarray(request.grasp_velocity)
@@ -86,7 +95,9 @@ class CapturePlanner:
                           sampler=self.sampler, seed=int(s["planner.seed"]),
                           sigma_initial=s["planner.sigma_initial"],
                           sigma_final=s["planner.sigma_final"], workers=self.solver.workers,
-                          solver=self.solver, nominal=nominal)
+                          solver=self.solver, nominal=nominal,
+                          theta_dot0=request.theta_dot0, setup_time=self.setup_time,
+                          t_start=t_start)
 
 
 def _serve(scenario: Scenario, conn: Any) -> None:

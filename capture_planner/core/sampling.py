@@ -219,12 +219,14 @@ class SampleSolution:
 @dataclass(frozen=True)
 class SampleProblem:
     """Data shared by all sample solves: nominal initial joint angles (IK branch reference), base
-    pose at t0, horizon [s] and the nominal solution to warm start from."""
+    pose at t0, horizon [s], the nominal solution to warm start from and the joint rates at t0
+    (the initial end-effector sample moves the start configuration, not its joint rates)."""
 
     theta_ref: np.ndarray
     base_pose0: np.ndarray
     horizon: float
     nominal: OCPResult
+    theta_dot0: np.ndarray | None = None  # measured joint rates at t0 [rad/s] (None: zero)
 
 
 def solve_sample(ocp: CaptureOCP, prob: SampleProblem, index: int, point: np.ndarray
@@ -240,7 +242,8 @@ def solve_sample(ocp: CaptureOCP, prob: SampleProblem, index: int, point: np.nda
         return SampleSolution(index, "out_of_reach", f"initial end-effector sample {r0} m has no IK "
                               "solution inside the joint limits", math.inf, np.zeros(0), empty,
                               empty, empty, 0, time.perf_counter() - t0)
-    res = ocp.solve(ik.theta, rf, prob.horizon, prob.base_pose0, guess=prob.nominal)
+    res = ocp.solve(ik.theta, rf, prob.horizon, prob.base_pose0, prob.theta_dot0,
+                    guess=prob.nominal)
     if not res.ok:
         return SampleSolution(index, res.status, res.reason, math.inf, np.zeros(0), empty, empty,
                               empty, res.iterations, time.perf_counter() - t0)
@@ -460,12 +463,14 @@ def stochastic_plan(ocp: CaptureOCP, nominal: OCPResult, dist: BoundaryDistribut
                     theta_ref: np.ndarray, base_pose0: np.ndarray, horizon: float,
                     sampler: str = "qmc", n: int = 64, seed: int = 0, workers: int = 1,
                     progress: bool = False, solver: SampleSolver | None = None,
+                    theta_dot0: np.ndarray | None = None,
                     **sampler_kw: Any) -> StochasticResult:
-    """Eq. 18-20: draw boundary samples, solve one OCP per sample, return x* and tau*, r_e*."""
+    """Eq. 18-20: draw boundary samples, solve one OCP per sample, return x* and tau*, r_e*.
+    ``theta_dot0``: joint rates at t0 [rad/s] shared by every sample (None: zero)."""
     t0 = time.perf_counter()
     samples = draw(sampler, dist, n, seed, **sampler_kw)
     prob = SampleProblem(np.asarray(theta_ref, float), np.asarray(base_pose0, float), horizon,
-                         nominal)
+                         nominal, None if theta_dot0 is None else np.asarray(theta_dot0, float))
     own = solver is None
     solver = solver or SampleSolver(ocp, workers)
     try:
@@ -505,17 +510,22 @@ def build_plan(ocp: CaptureOCP, theta0: np.ndarray, r_ef: np.ndarray, horizon: f
                sampler: str = "qmc", seed: int = 0, sigma_initial: Sequence[float] = (0.02, 0.02),
                sigma_final: Sequence[float] = (0.02, 0.02), workers: int = 1,
                progress: bool = False, solver: SampleSolver | None = None,
-               nominal: OCPResult | None = None) -> Any:
+               nominal: OCPResult | None = None, theta_dot0: np.ndarray | None = None,
+               setup_time: float = 0.0, t_start: float | None = None) -> Any:
     """Nominal OCP (all IK branches) and, with ``samples`` > 0 or sampler 'sigma', the expected
     trajectory over the uncertain boundaries; returns a ``plan.Plan`` (status in its summary).
-    ``capture`` is a ``plan.CaptureInfo``; ``theta0`` are the measured joint angles at t0."""
+    ``capture`` is a ``plan.CaptureInfo``; ``theta0``, ``theta_dot0`` are the measured joint
+    angles [rad] and rates [rad/s] at t0 (rates None: zero).  ``setup_time`` [s] (one-time solver
+    construction) is reported as ``summary.setup_time_s``; ``summary.solve_time_s`` counts from
+    ``t_start`` (``time.perf_counter()``; default: now, so a nominal given by the caller is
+    included only when the caller passes its own start time)."""
     from .plan import Plan, PlanSummary
 
-    t_start = time.perf_counter()
+    t_start = time.perf_counter() if t_start is None else t_start
     pose0 = np.zeros(3) if base_pose0 is None or len(base_pose0) == 0 else np.asarray(base_pose0)
     n, dim = ocp.n, ocp.kin.dim
     if nominal is None or not nominal.ok:
-        nominal, _ = ocp.solve_branches(theta0, r_ef, horizon, pose0)
+        nominal, _ = ocp.solve_branches(theta0, r_ef, horizon, pose0, theta_dot0)
     use_sampling = samples > 0  # sigma: any samples > 0 means 2d+1 points
     n_used = 0
     label = "none"
@@ -526,7 +536,7 @@ def build_plan(ocp: CaptureOCP, theta0: np.ndarray, r_ef: np.ndarray, horizon: f
         return Plan(np.zeros(0), z, z, z, z, np.zeros((0, 3)), np.zeros((0, dim)), capture,
                     PlanSummary(math.inf, math.inf, [math.nan] * dim, [False] * n,
                                 time.perf_counter() - t_start, n_used, label,
-                                f"{status}: {reason}"), extra=extra)
+                                f"{status}: {reason}", setup_time), extra=extra)
 
     if not nominal.ok:
         return failed(nominal.status, nominal.reason)
@@ -537,11 +547,11 @@ def build_plan(ocp: CaptureOCP, theta0: np.ndarray, r_ef: np.ndarray, horizon: f
         return Plan(nominal.t, nominal.theta, nominal.theta_dot, nominal.theta_ddot, nominal.tau,
                     q[:, :3].copy(), ee, capture,
                     PlanSummary(nominal.cost, att, err, sat, time.perf_counter() - t_start, 0,
-                                "none", "ok"), tau_interpolation="linear", extra=extra)
+                                "none", "ok", setup_time), tau_interpolation="linear", extra=extra)
     r_e0 = ocp.kin.position_fixed_base(theta0, pose0)
     dist = BoundaryDistribution.create(r_e0, r_ef, sigma_initial, sigma_final, dim)
     res = stochastic_plan(ocp, nominal, dist, theta0, pose0, horizon, sampler, samples, seed,
-                          workers, progress, solver)
+                          workers, progress, solver, theta_dot0=theta_dot0)
     n_used, label = len(res.samples.points), sampler
     extra.update(stochastic=res)
     if res.expected is None or res.evaluation is None:
@@ -553,4 +563,5 @@ def build_plan(ocp: CaptureOCP, theta0: np.ndarray, r_ef: np.ndarray, horizon: f
     extra.update(reason=res.reason, tau_clip=float(np.max(np.abs(tau - ev.tau))))
     return Plan(ex.t, ex.theta, ex.theta_dot, ex.theta_ddot, tau, ev.base_pose, ev.end_effector,
                 capture, PlanSummary(ev.cost, att, err, sat, time.perf_counter() - t_start, n_used,
-                                     label, status), tau_interpolation="linear", extra=extra)
+                                     label, status, setup_time), tau_interpolation="linear",
+                extra=extra)
