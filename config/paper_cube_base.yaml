@@ -42,6 +42,7 @@
       coarse_step: 0.05
       t_f_tolerance: 0.005       # republish (and so replan) when t_f moves by 5 ms before t0
       reach_margin: 0.005        # the paper's grasp point [2.22, 1.0] lies 1.99 m from joint 1 (reach 2.0 m)
+      search_ahead: 10.0         # search from 10 s before t0 (earlier estimates only for the record)
     planner:
       intervals: 20             # 0.1 mm tip accuracy (bench/bench_planner.py)
       tolerance: 1.0e-6
@@ -53,6 +54,7 @@
       sigma_final: [0.02, 0.02]
       workers: 2
       replan_tolerance: 0.003   # replan while the estimate improves before t0 (3 mm)
+      plan_ahead: 5.0            # first plan from 5 s before t0; replans during the approach follow
     sim:
       rate: 200.0
       real_time_factor: 5.0      # the simulator alone runs > 20x (bench/bench_suite.py); 5x leaves the other nodes their share of the GIL

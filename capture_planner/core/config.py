@@ -111,10 +111,24 @@ SCHEMA: tuple[Param, ...] = (
           check=_non_negative),
     Param("capture.prediction_period", "double", 0.5, "Search for the capture time at most this "
           "often [s, sim time of the estimates].", check=_non_negative),
-    Param("capture.t_f_tolerance", "double", 0.02, "Republish the prediction when t_f moves more "
-          "than this [s].", check=_positive),
+    Param("capture.t_f_tolerance", "double", 0.02, "A prediction counts as moved when t_f moves "
+          "more than this [s]: the capture-time search republishes it and, before the plan has "
+          "started, the planner replans.", check=_positive),
     Param("capture.consistency_tolerance", "double", 0.05, "After the plan is committed: ERROR if "
           "the estimate moves the committed grasp point this far [m].", check=_positive),
+    Param("capture.search_ahead", "double", 0.0, "Search for the capture time only from this "
+          "long before t0 on [s] (earlier estimates are not searched); 0: from the first "
+          "converged estimate.", check=_non_negative),
+    Param("capture.refine_period", "double", 0.1, "Once a plan is committed: refine t_f and the "
+          "grasp point of the committed opportunity at most this often [s, sim time].",
+          check=_non_negative),
+    Param("capture.refine_window", "double", 0.3, "Once a plan is committed: the refined t_f stays "
+          "within this of the committed t_f [s] (the search never jumps to another opportunity).",
+          check=_positive),
+    Param("capture.refine_tolerance", "double", 2e-4, "Once a plan is committed: republish the "
+          "refined prediction when its grasp point moves more than this [m].", check=_positive),
+    Param("capture.estimate_timeout", "double", 2.0, "An estimate older than this against the "
+          "clock is stale and not searched [s, sim time].", check=_positive),
     Param("capture.reachability", "string", "check", "Reachability in the search: 'check' (search "
           "freely, check the chosen point, search with the predicate only if it fails), 'search' "
           "(predicate at every sample) or 'none'.", check=_one_of("check", "search", "none")),
@@ -137,6 +151,38 @@ SCHEMA: tuple[Param, ...] = (
           "moves more than this [m].", check=_positive),
     Param("planner.start_delay", "double", 0.5, "Latency allowance: a plan starts this long after "
           "the request [s] (sim time).", check=_non_negative),
+    Param("planner.plan_ahead", "double", 0.0, "Request the first plan only from this long before "
+          "t0 on [s] (earlier predictions are kept, not planned); 0: at the first prediction.",
+          check=_non_negative),
+    Param("planner.min_horizon", "double", 0.5, "Shortest approach t_f - start the planner "
+          "accepts [s].", check=_positive),
+    Param("planner.latency_factor", "double", 1.5, "Latency allowance: a plan starts at least this "
+          "many times the last measured planning latency after the request.", check=_positive),
+    Param("planner.delivery_margin", "double", 0.05, "A plan ready less than this before its own "
+          "start [s, sim time] (or a quarter of the allowance, the larger) is late and replanned "
+          "with a later start.", check=_non_negative),
+    Param("planner.max_late_attempts", "int", 3, "Late plans in a row before the planner holds "
+          "the arm.", check=_positive),
+    Param("planner.plan_timeout", "double", 60.0, "A plan request not answered within this is "
+          "failed [s, sim time].", check=_positive),
+    Param("planner.prediction_timeout", "double", 5.0, "A capture prediction older than this "
+          "against the clock is stale and ignored [s, sim time].", check=_positive),
+    Param("planner.replan", "bool", True, "Replan during the approach (shrinking horizon) from the "
+          "active trajectory to the latest prediction of the committed opportunity."),
+    Param("planner.replan_rate", "double", 0.0, "Replans per second during the approach [Hz, sim "
+          "time]; 0: as fast as planning allows.", check=_non_negative),
+    Param("planner.replan_start_delay", "double", 0.2, "Latency allowance of a replan during the "
+          "approach: it starts at least this long after the request [s, sim time].",
+          check=_non_negative),
+    Param("planner.freeze_before_capture", "double", 0.5, "No replan starts later than this "
+          "before t_f [s].", check=_non_negative),
+    Param("planner.replan_samples", "int", 0, "Boundary samples of a replan during the approach "
+          "(0: the nominal OCP; the expected trajectory is planned only from rest).",
+          check=_non_negative),
+    Param("planner.replan_from", "string", "reference", "Initial boundary of a replan: "
+          "'reference' (the active trajectory at the new start: continuous in theta and "
+          "theta_dot) or 'measured' (measured joint state plus the reference's change until the "
+          "start).", check=_one_of("reference", "measured")),
     # --- simulator ---------------------------------------------------------------------------
     Param("sim.rate", "double", 200.0, "Simulation/control rate [Hz] (sim time).", check=_positive),
     Param("sim.real_time_factor", "double", 20.0, "Sim time per wall time.", check=_positive),
@@ -158,6 +204,10 @@ SCHEMA: tuple[Param, ...] = (
           check=_positive),
     Param("sim.timeout", "double", 30.0, "Give up this long after t0 [s].", check=_positive),
     Param("sim.seed", "int", 1, "Seed of the simulated sensor noise."),
+    Param("sim.planning_latency", "double", 0.25, "Headless run: sim time a plan request takes "
+          "before its answer is used [s] (the ROS suite measures it).", check=_non_negative),
+    Param("sim.replan_latency", "double", 0.05, "Headless run: sim time a replan during the "
+          "approach takes [s].", check=_non_negative),
     # --- estimator -----------------------------------------------------------------------------
     Param("estimator.position_noise", "double", 0.02, "Measurement position std assumed [m].",
           check=_positive),

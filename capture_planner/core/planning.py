@@ -21,14 +21,17 @@ import numpy as np
 from .config import Scenario
 from .dynamics import FreeFloatingDynamics, dynamics_from_scenario
 from .ocp import CaptureOCP, OCPResult, ocp_from_scenario
-from .plan import CaptureInfo, Plan
+from .plan import CaptureInfo, Plan, PlanSummary
 from .sampling import SampleSolver, build_plan
 
 
 @dataclass(frozen=True)
 class PlanRequest:
-    """Boundary of one plan: joint angles at t0 [rad], grasp point in world [m], horizon
-    t_f - t0 [s], base pose at t0 (planar [x, y, yaw]), grasp point velocity at t_f [m/s]."""
+    """Boundary of one plan: joint angles at the start [rad], grasp point in world [m], horizon
+    t_f - t_start [s], base pose at the start (planar [x, y, yaw]), grasp point velocity at t_f
+    [m/s], joint rates at the start [rad/s] (None: zero; replanning starts from a moving arm),
+    target attitude at t_f [qx, qy, qz, qw], and an override of ``planner.samples`` for this
+    request (None: the scenario's)."""
 
     theta0: np.ndarray
     grasp_position: np.ndarray
@@ -36,6 +39,9 @@ class PlanRequest:
     base_pose0: np.ndarray | None = None
     grasp_velocity: np.ndarray | None = None
     cos_beta: float = math.nan
+    theta_dot0: np.ndarray | None = None
+    grasp_orientation: np.ndarray | None = None
+    samples: int | None = None
 
 
 class CapturePlanner:
@@ -61,13 +67,14 @@ class CapturePlanner:
     def nominal(self, request: PlanRequest) -> OCPResult:
         """Nominal OCP: warm start from the previous nominal, else (or on failure) every IK branch."""
         pose0 = request.base_pose0
+        rates = request.theta_dot0
         if self._previous is not None and self._previous.ok:
             warm = self.ocp.solve(request.theta0, request.grasp_position, request.horizon, pose0,
-                                  guess=self._previous)
+                                  rates, guess=self._previous)
             if warm.ok:
                 return warm
         best, _ = self.ocp.solve_branches(request.theta0, request.grasp_position, request.horizon,
-                                          pose0)
+                                          pose0, rates)
         return best
 
     def plan(self, request: PlanRequest) -> Plan:
@@ -81,12 +88,30 @@ class CapturePlanner:
         nominal = self.nominal(request)
         if nominal.ok:
             self._previous = nominal
+        samples = self.samples if request.samples is None else int(request.samples)
+        moving = request.theta_dot0 is not None and bool(np.any(np.asarray(request.theta_dot0)))
+        if moving:
+            # The boundary samples of the expected trajectory start at rest: from a moving arm
+            # (a replan during the approach) the nominal OCP is the plan.
+            samples = 0
+            if not nominal.ok:  # build_plan would retry from rest: report the failure instead
+                return _failed_plan(self.ocp, capture, nominal)
         return build_plan(self.ocp, request.theta0, r, request.horizon, capture,
-                          base_pose0=request.base_pose0, samples=self.samples,
+                          base_pose0=request.base_pose0, samples=samples,
                           sampler=self.sampler, seed=int(s["planner.seed"]),
                           sigma_initial=s["planner.sigma_initial"],
                           sigma_final=s["planner.sigma_final"], workers=self.solver.workers,
                           solver=self.solver, nominal=nominal)
+
+
+def _failed_plan(ocp: CaptureOCP, capture: CaptureInfo, nominal: OCPResult) -> Plan:
+    """An empty plan carrying the nominal solve's failure as its status."""
+    n, dim = ocp.n, ocp.kin.dim
+    z = np.zeros((0, n))
+    return Plan(np.zeros(0), z, z, z, z, np.zeros((0, 3)), np.zeros((0, dim)), capture,
+                PlanSummary(math.inf, math.inf, [math.nan] * dim, [False] * n,
+                            float(nominal.solve_time or 0.0), 0, "none",
+                            f"{nominal.status}: {nominal.reason}"), extra={"nominal": nominal})
 
 
 def _serve(scenario: Scenario, conn: Any) -> None:

@@ -75,7 +75,7 @@ class JointTrajectoryCommand:
         linear velocities and efforts between points; held at the ends."""
         s = t - self.start
         T = self.times
-        if s <= T[0]:
+        if s < T[0]:
             return self.positions[0].copy(), np.zeros_like(self.positions[0]), self.efforts[0].copy()
         if s >= T[-1]:
             return self.positions[-1].copy(), np.zeros_like(self.positions[-1]), np.zeros_like(
@@ -144,6 +144,8 @@ class CaptureWorld:
         self.effort_limit = self.model.effort
         self.hold_position = theta0.copy()
         self.trajectory: JointTrajectoryCommand | None = None
+        #: the trajectory a not-yet-started replacement takes over from (tracked until then)
+        self.superseded: JointTrajectoryCommand | None = None
         self.tau = np.zeros(n)
         self.target_props = TargetProperties.from_scenario(scenario)
         target_t0 = TargetState.from_scenario(scenario)
@@ -167,7 +169,9 @@ class CaptureWorld:
         """Accept a trajectory to track (TrajectoryError if unusable or already ended).
 
         A single-point trajectory is a hold command (the ros2_control convention): the arm holds
-        that position from now on and any trajectory in progress is cancelled."""
+        that position from now on and any trajectory in progress is cancelled.  A trajectory that
+        starts while another one is in force replaces the rest of it from its start time (as
+        joint_trajectory_controller does): until then the previous one is still tracked."""
         m = self.model
         if len(trajectory.times) == 1:
             p = np.asarray(trajectory.positions, float).reshape(-1)
@@ -177,6 +181,7 @@ class CaptureWorld:
                 raise TrajectoryError("hold point positions outside the joint limits")
             self.hold_position = p.copy()
             self.trajectory = None
+            self.superseded = None
             return
         trajectory.validate(self.dyn.n, m.lower, m.upper, m.effort)
         if trajectory.end <= self.t:
@@ -184,6 +189,15 @@ class CaptureWorld:
                                   f"({self.t:.3f} s)")
         if self.outcome is not None:
             raise TrajectoryError("capture already happened; trajectory ignored")
+        active = self.trajectory
+        if active is not None and active.start <= self.t < active.end and \
+                trajectory.start > self.t:
+            self.superseded = active  # tracked until the new one starts
+        elif self.superseded is not None and trajectory.start > self.t and \
+                self.superseded.start <= self.t and active is not None and active.start > self.t:
+            pass  # the new one replaces a replacement that has not started yet
+        else:
+            self.superseded = None
         self.trajectory = trajectory
 
     # -- state accessors ------------------------------------------------------------------------
@@ -255,6 +269,8 @@ class CaptureWorld:
         """Joint torques: feed-forward tau* + PD on the planned joint state, saturated at the
         limits; PD hold of the current hold position before the plan starts and after it ends."""
         traj = self.trajectory
+        if traj is not None and t < traj.start and self.superseded is not None:
+            traj = self.superseded
         if traj is None or t < traj.start:
             ref_p, ref_v, ff = self.hold_position, np.zeros(self.dyn.n), np.zeros(self.dyn.n)
         else:
@@ -288,6 +304,8 @@ class CaptureWorld:
             self.target = predict(self.target, self.target_props, self.dt)
         self.t = self._step_index * self.dt
         self._update_log()
+        if traj is not None and self.superseded is not None and self.t >= traj.start:
+            self.superseded = None
         if traj is not None and self.t >= traj.end:
             self.hold_position = traj.positions[-1].copy()
 

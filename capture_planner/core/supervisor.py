@@ -1,0 +1,800 @@
+"""The closed-loop decisions of the capture, in one place and without ROS.
+
+Two deciders share this module; the ROS nodes and the headless run (``core.loop``) only convert
+their inputs and carry out the actions they return:
+
+* :class:`PredictionGate` (the capture-time search's decisions): which target estimates are
+  searched (converged, not stale, at most every ``capture.prediction_period``), with which window
+  (the whole ``[now + capture.lead_time, now + capture.horizon]`` before a plan is committed; only
+  ``capture.refine_window`` around the committed t_f afterwards, so the search refines the
+  committed opportunity and never jumps to another one), and which results are published (the
+  first; before the commitment one whose t_f moved more than ``capture.t_f_tolerance`` or whose
+  grasp point moved more than ``planner.replan_tolerance``; after it one whose grasp point moved
+  more than ``capture.refine_tolerance``, at most every ``capture.refine_period``).
+
+* :class:`Supervisor` (the planner's decisions): when to request a plan, when a plan is late,
+  committed, replaced or failed, when the arm holds and why, and when the run is over.
+
+Every input carries its own time stamp [s, sim time]; every method takes ``now`` [s, sim time] and
+returns a list of actions (:class:`RequestPlan`, :class:`PublishTrajectory`, :class:`Hold`,
+:class:`PublishPrediction`, :class:`Status`).  Each threshold is a schema key (core.config).
+
+Supervisor states (:class:`Phase`) and transitions (t_f: capture time of the active trajectory;
+``start``: its start time; "allowance": the latency allowance, ``max(planner.start_delay,
+planner.latency_factor x last planning latency)``, for replans ``planner.replan_start_delay``
+instead of ``planner.start_delay``):
+
+================  =============================================  ==============================
+from              event                                          to (actions)
+================  =============================================  ==============================
+WAITING           prediction (valid, fresh), joint state known,  PLANNING (RequestPlan starting
+                  now >= t0 - planner.plan_ahead                 at max(t0, now + allowance))
+WAITING           prediction before t0 - planner.plan_ahead      WAITING (kept; tick() requests
+                                                                 it when the window opens)
+WAITING           prediction before any joint state              WAITING (Status
+                                                                 WAITING_FOR_JOINT_STATE); the
+                                                                 first joint state requests it
+any               prediction non-finite / stale                  unchanged (Status BAD_INPUT /
+                                                                 PREDICTION_STALE)
+PLANNING          plan ok and ready before start - margin        SCHEDULED (PublishTrajectory)
+PLANNING          plan ok but late                               PLANNING (RequestPlan, later
+                                                                 start) up to
+                                                                 planner.max_late_attempts, then
+                                                                 HOLDING (Hold PLAN_LATE)
+PLANNING          plan failed / too little time                  HOLDING (Hold with the reason)
+HOLDING           moved prediction                               PLANNING (RequestPlan)
+SCHEDULED         prediction moved (t_f or grasp point)          SCHEDULED (RequestPlan; the
+                                                                 published plan stays until the
+                                                                 new one is published)
+SCHEDULED         prediction not moved                           SCHEDULED (Status
+                                                                 PREDICTION_UNCHANGED)
+SCHEDULED         now >= start                                   APPROACH (committed)
+APPROACH          newer prediction, replan due (planner.replan,  APPROACH (RequestPlan from the
+                  planner.replan_rate), start before             active trajectory at now +
+                  t_f - planner.freeze_before_capture            allowance, replan=True)
+APPROACH          replan ok, in time                             APPROACH (PublishTrajectory,
+                                                                 replaces the rest of the active
+                                                                 one from its start)
+APPROACH          replan failed or late                          APPROACH (Status REPLAN_FAILED;
+                                                                 the active trajectory stays)
+APPROACH          replan failed and the latest prediction is     HOLDING (Hold ACTIVE_INFEASIBLE)
+                  farther than capture.consistency_tolerance
+                  from the active trajectory's grasp point
+APPROACH          now >= t_f - planner.freeze_before_capture     FROZEN (no more replans)
+APPROACH, FROZEN  now >= t_f                                     FINISHED (the world judges the
+                                                                 capture)
+any but FINISHED  now >= t0 + sim.timeout                        TIMED_OUT (Status TIMEOUT)
+any               plan request unanswered for                    as "plan failed"
+                  planner.plan_timeout
+================  =============================================  ==============================
+
+A one-point trajectory is a hold command (the ros2_control convention): the arm holds that
+position and any trajectory in progress is cancelled; it commits nothing.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import IntEnum, StrEnum
+from typing import Any
+
+import numpy as np
+
+from .capture import CaptureStatus
+from .config import Scenario
+from .planning import PlanRequest
+from .world import JointTrajectoryCommand
+
+
+class Phase(StrEnum):
+    """State of the supervisor (see the module docstring's table)."""
+
+    WAITING = "waiting"        # no plan requested yet
+    PLANNING = "planning"      # first plan (or a plan after a hold) requested, nothing active
+    SCHEDULED = "scheduled"    # a trajectory published that has not started: not committed
+    APPROACH = "approach"      # the active trajectory runs (committed); replans until the freeze
+    FROZEN = "frozen"          # within planner.freeze_before_capture of t_f: no more replans
+    HOLDING = "holding"        # no feasible trajectory: the arm holds; a moved prediction replans
+    FINISHED = "finished"      # t_f reached
+    TIMED_OUT = "timed_out"    # sim.timeout after t0 without reaching t_f
+
+
+class Level(IntEnum):
+    """Severity of a status (the values of diagnostic_msgs' levels)."""
+
+    OK = 0
+    WARN = 1
+    ERROR = 2
+
+
+class StatusCode(StrEnum):
+    """What a :class:`Status` action reports (programs compare these, never the text)."""
+
+    READY = "ready"
+    WAITING_FOR_PREDICTION = "waiting_for_prediction"
+    WAITING_FOR_JOINT_STATE = "waiting_for_joint_state"
+    WAITING_FOR_PLAN_WINDOW = "waiting_for_plan_window"   # before t0 - planner.plan_ahead
+    BAD_INPUT = "bad_input"
+    PREDICTION_STALE = "prediction_stale"
+    PREDICTION_UNCHANGED = "prediction_unchanged"
+    PREDICTION_COMMITTED = "prediction_committed"   # committed, replanning off: kept for the record
+    PLAN_REQUESTED = "plan_requested"
+    PLAN_LATE = "plan_late"
+    TRAJECTORY_PUBLISHED = "trajectory_published"
+    REPLAN_PUBLISHED = "replan_published"
+    REPLAN_FAILED = "replan_failed"
+    COMMITTED = "committed"
+    FROZEN = "frozen"
+    HOLDING = "holding"
+    FINISHED = "finished"
+    TIMEOUT = "timeout"
+    # the capture-time search (PredictionGate)
+    ESTIMATE_NOT_CONVERGED = "estimate_not_converged"
+    ESTIMATE_STALE = "estimate_stale"
+    PREDICTION_PUBLISHED = "prediction_published"
+    NO_CAPTURE = "no_capture"
+    INCONSISTENT = "inconsistent"
+
+
+class HoldReason(StrEnum):
+    """Why the arm holds (the ``reason`` of a :class:`Hold`)."""
+
+    NO_FEASIBLE_PLAN = "no_feasible_plan"      # the planner found no trajectory
+    TOO_LITTLE_TIME = "too_little_time"        # t_f - start < planner.min_horizon
+    PLAN_LATE = "plan_late"                    # planning repeatedly slower than the allowance
+    PLAN_TIMEOUT = "plan_timeout"              # no answer within planner.plan_timeout
+    PLANNER_ERROR = "planner_error"            # the planner raised / returned non-finite values
+    ACTIVE_INFEASIBLE = "active_infeasible"    # replan failed and the active plan misses
+
+
+class PlanOutcome(StrEnum):
+    """How one plan request ended (``PlanResult.outcome``)."""
+
+    OK = "ok"
+    FAILED = "failed"      # infeasible / out of reach: the plan's status says why
+    ERROR = "error"        # the planner raised
+
+
+# ------------------------------------------------------------------------------------ inputs
+@dataclass(frozen=True)
+class Prediction:
+    """A capture prediction: computed at ``stamp`` [s] (estimate time; a node uses its receive
+    time), capture time ``t_f`` [s], grasp point position / velocity at t_f in world [m, m/s],
+    target attitude at t_f [qx, qy, qz, qw], cos beta (Eq. 8)."""
+
+    stamp: float
+    t_f: float
+    grasp_position: np.ndarray
+    grasp_velocity: np.ndarray
+    grasp_orientation: np.ndarray | None = None
+    cos_beta: float = math.nan
+
+    def finite(self) -> bool:
+        arrays = [self.grasp_position, self.grasp_velocity]
+        if self.grasp_orientation is not None:
+            arrays.append(self.grasp_orientation)
+        return math.isfinite(self.stamp) and math.isfinite(self.t_f) and all(
+            np.all(np.isfinite(np.asarray(a, float))) for a in arrays)
+
+
+@dataclass(frozen=True)
+class JointState:
+    """Measured joint angles [rad] and rates [rad/s] at ``stamp`` [s]."""
+
+    stamp: float
+    positions: np.ndarray
+    velocities: np.ndarray
+
+
+@dataclass(frozen=True)
+class BaseState:
+    """Measured base pose at ``stamp`` [s]: planar [x, y, yaw], free [x, y, z, qx, qy, qz, qw]."""
+
+    stamp: float
+    pose: np.ndarray
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """The answer to ``RequestPlan`` ``request_id``: outcome, the plan (None on ERROR), reason."""
+
+    request_id: int
+    outcome: PlanOutcome
+    plan: Any = None
+    reason: str = ""
+
+
+# ----------------------------------------------------------------------------------- actions
+@dataclass(frozen=True)
+class RequestPlan:
+    """Plan ``request`` (boundary at ``start`` [s], capture at ``t_f`` [s]); answer with
+    ``Supervisor.on_plan_result(now, PlanResult(request_id, ...))``."""
+
+    request_id: int
+    request: PlanRequest
+    start: float
+    t_f: float
+    replan: bool
+
+
+@dataclass(frozen=True)
+class PublishTrajectory:
+    """Send ``trajectory`` to the arm; it replaces any active one from its start (as
+    joint_trajectory_controller does)."""
+
+    trajectory: JointTrajectoryCommand
+    replan: bool
+    t_f: float
+
+
+@dataclass(frozen=True)
+class Hold:
+    """Hold the arm at ``positions`` [rad] from ``stamp`` [s] (a one-point trajectory)."""
+
+    stamp: float
+    positions: np.ndarray
+    reason: HoldReason
+    detail: str = ""
+
+
+@dataclass(frozen=True)
+class PublishPrediction:
+    """Publish ``prediction`` (a ``core.capture.CapturePrediction``)."""
+
+    prediction: Any
+    committed: bool
+
+
+@dataclass(frozen=True)
+class Status:
+    """A status for the record: ``code`` is what programs read, ``message`` is for people."""
+
+    level: Level
+    code: StatusCode
+    message: str
+    values: dict[str, Any] = field(default_factory=dict)
+
+
+Action = RequestPlan | PublishTrajectory | Hold | PublishPrediction | Status
+
+
+@dataclass
+class _Active:
+    """The trajectory in force and what it was planned for."""
+
+    trajectory: JointTrajectoryCommand
+    t_f: float
+    grasp_position: np.ndarray
+    base_pose: np.ndarray | None  # planned base pose at the knots (planar plans), else None
+    plan_times: np.ndarray
+
+
+@dataclass
+class _Pending:
+    request_id: int
+    issued: float
+    start: float
+    t_f: float
+    prediction: Prediction
+    replan: bool
+
+
+def _moved(a: Prediction, b: Prediction, t_f_tol: float, grasp_tol: float) -> bool:
+    return abs(a.t_f - b.t_f) > t_f_tol or float(np.linalg.norm(
+        np.asarray(a.grasp_position, float) - np.asarray(b.grasp_position, float))) > grasp_tol
+
+
+class Supervisor:
+    """The planner's closed-loop decisions (see the module docstring for states and transitions).
+
+    ``lower``, ``upper``, ``effort``: joint limits [rad] and torque limits [N m] of the arm."""
+
+    def __init__(self, scenario: Scenario, lower: np.ndarray, upper: np.ndarray,
+                 effort: np.ndarray, replan: bool | None = None) -> None:
+        s = scenario
+        self.lower = np.asarray(lower, float)
+        self.upper = np.asarray(upper, float)
+        self.effort = np.asarray(effort, float)
+        self.n = len(self.lower)
+        self.t0 = float(s["sim.observation_time"])
+        self.timeout_at = self.t0 + float(s["sim.timeout"])
+        self.start_delay = float(s["planner.start_delay"])
+        self.replan_start_delay = float(s["planner.replan_start_delay"])
+        self.latency_factor = float(s["planner.latency_factor"])
+        self.delivery_margin = float(s["planner.delivery_margin"])
+        self.max_late = int(s["planner.max_late_attempts"])
+        self.plan_timeout = float(s["planner.plan_timeout"])
+        self.prediction_timeout = float(s["planner.prediction_timeout"])
+        self.min_horizon = float(s["planner.min_horizon"])
+        ahead = float(s["planner.plan_ahead"])
+        self.plan_from = self.t0 - ahead if ahead > 0 else -math.inf
+        self.t_f_tolerance = float(s["capture.t_f_tolerance"])
+        self.replan_tolerance = float(s["planner.replan_tolerance"])
+        self.consistency_tolerance = float(s["capture.consistency_tolerance"])
+        self.replan = bool(s["planner.replan"]) if replan is None else bool(replan)
+        rate = float(s["planner.replan_rate"])
+        self.replan_period = 1.0 / rate if rate > 0 else 0.0
+        self.freeze = float(s["planner.freeze_before_capture"])
+        self.replan_samples = int(s["planner.replan_samples"])
+        self.replan_from = str(s["planner.replan_from"])
+        self.phase = Phase.WAITING
+        self.joints: JointState | None = None
+        self.base: BaseState | None = None
+        self.latest: Prediction | None = None
+        self.planned_for: Prediction | None = None   # prediction of the active trajectory
+        self.active: _Active | None = None
+        self.pending: _Pending | None = None
+        self.hold_reason: HoldReason | None = None
+        self.latency = 0.0          # last planning latency of a first plan [s, sim]
+        self.replan_latency = 0.0   # last planning latency of a replan [s, sim]
+        self.latencies: list[float] = []
+        self.replans = 0
+        self.plans_published = 0
+        self._next_id = 0
+        self._late = 0
+        self._last_replan_request = -math.inf
+        self._requested_with: Prediction | None = None
+
+    # ------------------------------------------------------------------------------ queries
+    @property
+    def committed(self) -> bool:
+        """True once the active trajectory has started."""
+        return self.phase in (Phase.APPROACH, Phase.FROZEN, Phase.FINISHED)
+
+    @property
+    def done(self) -> bool:
+        return self.phase in (Phase.FINISHED, Phase.TIMED_OUT)
+
+    def allowance(self, replan: bool) -> float:
+        """Latency allowance [s]: the start delay or the scaled last latency, the larger."""
+        if replan:
+            return max(self.replan_start_delay, self.latency_factor * self.replan_latency)
+        return max(self.start_delay, self.latency_factor * self.latency)
+
+    # ------------------------------------------------------------------------------- inputs
+    def on_joint_state(self, now: float, js: JointState) -> list[Action]:
+        """Store a measured joint state (validated); the first one plans a waiting prediction."""
+        pos = np.asarray(js.positions, float).ravel()
+        vel = np.asarray(js.velocities if js.velocities is not None else [], float).ravel()
+        if vel.size == 0:
+            vel = np.zeros(pos.size)
+        if pos.size != self.n or vel.size != self.n:
+            return [self._bad(f"joint state: {pos.size} positions and {vel.size} velocities for "
+                              f"{self.n} joints; ignored")]
+        if not (math.isfinite(js.stamp) and np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
+            return [self._bad("joint state: NaN or inf ignored")]
+        if np.any(pos < self.lower - 1e-6) or np.any(pos > self.upper + 1e-6):
+            return [self._bad(f"joint state: positions {pos.tolist()} outside the joint limits; "
+                              "ignored")]
+        if self.joints is not None and js.stamp < self.joints.stamp:
+            return [self._bad("joint state: time went backwards; ignored")]
+        first = self.joints is None
+        self.joints = JointState(float(js.stamp), pos, vel)
+        if first and self.phase is Phase.WAITING and self.latest is not None:
+            return self._request_first(now, self.latest)
+        return []
+
+    def on_base_state(self, now: float, bs: BaseState) -> list[Action]:
+        """Store a measured base pose (validated)."""
+        pose = np.asarray(bs.pose, float).ravel()
+        if pose.size not in (3, 7) or not np.all(np.isfinite(pose)) or not math.isfinite(bs.stamp):
+            return [self._bad("base state: invalid pose ignored (NaN/inf or wrong size)")]
+        if pose.size == 7 and abs(float(np.linalg.norm(pose[3:])) - 1.0) > 1e-3:
+            return [self._bad("base state: invalid pose ignored (not a unit quaternion)")]
+        self.base = BaseState(float(bs.stamp), pose)
+        return []
+
+    def on_prediction(self, now: float, pred: Prediction) -> list[Action]:
+        """A capture prediction: plan, replan or ignore it (see the table)."""
+        if not pred.finite():
+            return [self._bad("capture prediction with NaN/inf ignored")]
+        if self.done:
+            return []
+        if now - pred.stamp > self.prediction_timeout:
+            return [Status(Level.WARN, StatusCode.PREDICTION_STALE,
+                           f"capture prediction from {pred.stamp:.3f} s is older than "
+                           f"planner.prediction_timeout at {now:.3f} s; ignored",
+                           {"stamp": pred.stamp})]
+        self.latest = pred
+        if self.committed:
+            if not self.replan:
+                return [Status(Level.OK, StatusCode.PREDICTION_COMMITTED,
+                               "plan committed: prediction recorded, not replanned",
+                               {"prediction_t_f": pred.t_f})]
+            return []  # replans are paced by tick()
+        if self.phase is Phase.WAITING:
+            return self._request_first(now, pred)
+        reference = self.planned_for if self.phase is Phase.SCHEDULED else self._requested_with
+        if reference is not None and not _moved(reference, pred, self.t_f_tolerance,
+                                                self.replan_tolerance):
+            return [Status(Level.OK, StatusCode.PREDICTION_UNCHANGED, "prediction unchanged",
+                           {"prediction_t_f": pred.t_f})]
+        if self.pending is not None:
+            return []  # the newest prediction is planned when the pending answer arrives
+        if self.phase is Phase.SCHEDULED and self.active is not None and \
+                max(self.t0, now + self.allowance(False)) > self.active.trajectory.start:
+            # A plan from rest could not start before the published one: the approach replans.
+            return [Status(Level.OK, StatusCode.PREDICTION_COMMITTED,
+                           "prediction moved too close to the start: replanned in the approach",
+                           {"prediction_t_f": pred.t_f})]
+        return self._request(now, pred, replan=False)
+
+    def on_plan_result(self, now: float, result: PlanResult) -> list[Action]:
+        """The answer to a plan request."""
+        p = self.pending
+        if p is None or result.request_id != p.request_id:
+            return []  # an answer nobody waits for any more
+        self.pending = None
+        if self.done:
+            return []
+        latency = max(now - p.issued, 0.0)
+        plan = result.plan
+        if not (result.outcome is PlanOutcome.OK and plan is not None and plan.ok):
+            reason = result.reason or (str(plan.summary.status) if plan is not None else "no plan")
+            hold = HoldReason.PLANNER_ERROR if result.outcome is PlanOutcome.ERROR \
+                else HoldReason.NO_FEASIBLE_PLAN
+            return self._plan_failed(now, p, hold, reason)
+        traj = self._trajectory(p.start, plan)
+        if traj is None:
+            return self._plan_failed(now, p, HoldReason.PLANNER_ERROR,
+                                     "planner returned non-finite values")
+        if not p.replan and self.committed:
+            # Planned from the arm at rest before the commitment; the arm now moves.
+            return [Status(Level.OK, StatusCode.PREDICTION_COMMITTED,
+                           "plan committed meanwhile: plan from rest discarded (replans follow)")]
+        # Latency of successful plans only (a failed solve may run to its iteration limit).
+        if p.replan:
+            self.replan_latency = latency
+        else:
+            self.latency = latency
+        self.latencies.append(latency)
+        allowance = p.start - p.issued
+        if now >= p.start - max(self.delivery_margin, 0.25 * allowance):
+            return self._late_plan(now, p)
+        self._late = 0
+        return self._publish(now, p, plan, traj)
+
+    def tick(self, now: float) -> list[Action]:
+        """Advance the time-driven transitions (commit, replan, freeze, finish, timeout)."""
+        out: list[Action] = []
+        if self.done:
+            return out
+        a = self.active
+        if a is not None and now >= a.t_f - 1e-9 and self.phase in (Phase.APPROACH, Phase.FROZEN,
+                                                                   Phase.SCHEDULED):
+            self.phase = Phase.FINISHED
+            out.append(Status(Level.OK, StatusCode.FINISHED, "capture time reached",
+                              {"t_f": a.t_f, "replans": self.replans}))
+            return out
+        if now >= self.timeout_at:
+            self.phase = Phase.TIMED_OUT
+            out.append(Status(Level.ERROR, StatusCode.TIMEOUT,
+                              f"no capture by {self.timeout_at:.3f} s (sim.timeout after t0)",
+                              {"sim_time": now}))
+            return out
+        p = self.pending
+        if p is not None and now - p.issued > self.plan_timeout:
+            self.pending = None
+            out += self._plan_failed(now, p, HoldReason.PLAN_TIMEOUT,
+                                     f"no plan within planner.plan_timeout "
+                                     f"({self.plan_timeout:g} s)")
+            return out
+        if self.phase is Phase.WAITING and self.latest is not None and self.pending is None \
+                and self.joints is not None and now >= self.plan_from:
+            out += self._request_first(now, self.latest)
+        if self.phase is Phase.SCHEDULED and a is not None and now >= a.trajectory.start:
+            self.phase = Phase.APPROACH
+            out.append(Status(Level.OK, StatusCode.COMMITTED, "trajectory started: plan committed",
+                              {"start": a.trajectory.start, "t_f": a.t_f}))
+        if self.phase is Phase.APPROACH and a is not None and now >= a.t_f - self.freeze:
+            self.phase = Phase.FROZEN
+            out.append(Status(Level.OK, StatusCode.FROZEN, "frozen before capture",
+                              {"t_f": a.t_f, "replans": self.replans}))
+        if self.phase is Phase.APPROACH and self.replan and self.pending is None:
+            out += self._maybe_replan(now)
+        return out
+
+    # ----------------------------------------------------------------------------- internals
+    def _bad(self, text: str) -> Status:
+        return Status(Level.ERROR, StatusCode.BAD_INPUT, text)
+
+    def _request_first(self, now: float, pred: Prediction) -> list[Action]:
+        if now < self.plan_from:
+            return [Status(Level.OK, StatusCode.WAITING_FOR_PLAN_WINDOW,
+                           f"prediction kept: planning from {self.plan_from:.3f} s "
+                           "(planner.plan_ahead before t0)", {"prediction_t_f": pred.t_f})]
+        if self.joints is None:
+            return [Status(Level.WARN, StatusCode.WAITING_FOR_JOINT_STATE,
+                           "waiting for a joint state before planning")]
+        return self._request(now, pred, replan=False)
+
+    def _request(self, now: float, pred: Prediction, replan: bool) -> list[Action]:
+        """Request a plan for ``pred`` starting at now + allowance (first plans not before t0)."""
+        assert self.joints is not None
+        allowance = self.allowance(replan)
+        start = now + allowance if replan else max(self.t0, now + allowance)
+        horizon = pred.t_f - start
+        self._requested_with = pred
+        if horizon < self.min_horizon:
+            if replan:
+                return []  # too late to replan: the active trajectory stays
+            return self._hold(now, HoldReason.TOO_LITTLE_TIME,
+                              f"capture time {pred.t_f:.3f} s leaves {horizon:.3f} s after the "
+                              f"earliest start {start:.3f} s (needs >= planner.min_horizon = "
+                              f"{self.min_horizon:g} s)")
+        if replan:
+            boundary = self._replan_boundary(start)
+            if boundary is None:
+                return []
+            theta0, dtheta0, pose0 = boundary
+            samples: int | None = self.replan_samples
+        else:
+            theta0, dtheta0 = self.joints.positions.copy(), None
+            pose0 = None if self.base is None else self.base.pose.copy()
+            samples = None
+        theta0 = np.clip(theta0, self.lower, self.upper)
+        request = PlanRequest(theta0=theta0, grasp_position=np.asarray(pred.grasp_position, float),
+                              horizon=float(horizon), base_pose0=pose0,
+                              grasp_velocity=np.asarray(pred.grasp_velocity, float),
+                              cos_beta=float(pred.cos_beta), theta_dot0=dtheta0,
+                              grasp_orientation=pred.grasp_orientation, samples=samples)
+        self._next_id += 1
+        self.pending = _Pending(self._next_id, now, start, pred.t_f, pred, replan)
+        self._requested_with = pred
+        if replan:
+            self._last_replan_request = now
+        elif self.phase in (Phase.WAITING, Phase.HOLDING):
+            self.phase = Phase.PLANNING
+        return [RequestPlan(self._next_id, request, start, pred.t_f, replan)]
+
+    def _replan_boundary(self, start: float) -> tuple[np.ndarray, np.ndarray, np.ndarray | None] \
+            | None:
+        """(theta, theta_dot, base pose) at ``start`` for a replan: the active trajectory's
+        reference there (continuity), or with ``planner.replan_from = measured`` the measured
+        joint state plus the reference's change from now to the start."""
+        a = self.active
+        if a is None or self.joints is None:
+            return None
+        theta, dtheta, _ = a.trajectory.sample(start)
+        if self.replan_from == "measured":
+            now_t = self.joints.stamp
+            th_now, dth_now, _ = a.trajectory.sample(now_t)
+            theta = self.joints.positions + (theta - th_now)
+            dtheta = self.joints.velocities + (dtheta - dth_now)
+        pose = None if self.base is None else self.base.pose.copy()
+        if pose is not None and a.base_pose is not None and pose.size == 3 \
+                and a.base_pose.shape[1] == 3 and len(a.plan_times) == len(a.base_pose):
+            # planar: the measured base pose now plus the planned change until the start
+            s_now = np.clip(self.base.stamp - a.trajectory.start, 0.0, a.plan_times[-1])
+            s_start = np.clip(start - a.trajectory.start, 0.0, a.plan_times[-1])
+            planned = [np.interp(x, a.plan_times, a.base_pose[:, 2]) for x in (s_now, s_start)]
+            pose[2] += planned[1] - planned[0]
+        return theta, dtheta, pose
+
+    def _maybe_replan(self, now: float) -> list[Action]:
+        pred = self.latest
+        if pred is None or pred is self._requested_with:
+            return []
+        if now - self._last_replan_request < self.replan_period - 1e-12:
+            return []
+        assert self.active is not None
+        start = now + self.allowance(True)
+        if start >= self.active.t_f - self.freeze:
+            return []
+        return self._request(now, pred, replan=True)
+
+    def _trajectory(self, start: float, plan: Any) -> JointTrajectoryCommand | None:
+        theta = np.clip(np.asarray(plan.theta, float), self.lower, self.upper)
+        tau = np.clip(np.asarray(plan.tau, float), -self.effort, self.effort)
+        dth = np.asarray(plan.theta_dot, float)
+        ddth = np.asarray(plan.theta_ddot, float)
+        t = np.asarray(plan.t, float)
+        if len(t) < 2 or not all(np.all(np.isfinite(x)) for x in (t, theta, dth, ddth, tau)):
+            return None
+        return JointTrajectoryCommand(start=float(start), times=t - t[0], positions=theta,
+                                      velocities=dth, efforts=tau, accelerations=ddth)
+
+    def _publish(self, now: float, p: _Pending, plan: Any, traj: JointTrajectoryCommand) \
+            -> list[Action]:
+        base = np.asarray(plan.base_pose, float) if getattr(plan, "base_pose", None) is not None \
+            else None
+        self.active = _Active(traj, traj.end, np.asarray(p.prediction.grasp_position, float),
+                              base if base is not None and base.ndim == 2 else None,
+                              np.asarray(traj.times, float))
+        self.planned_for = p.prediction
+        self.hold_reason = None
+        self.plans_published += 1
+        code = StatusCode.REPLAN_PUBLISHED if p.replan else StatusCode.TRAJECTORY_PUBLISHED
+        if p.replan:
+            self.replans += 1
+        elif self.phase in (Phase.PLANNING, Phase.HOLDING, Phase.WAITING):
+            self.phase = Phase.SCHEDULED
+        values = {"start": traj.start, "t_f": traj.end, "replans": self.replans,
+                  "plans": self.plans_published, "latency_sim_s": now - p.issued}
+        summary = getattr(plan, "summary", None)
+        if summary is not None:
+            values.update(cost=summary.cost, max_base_attitude_change=summary.max_base_attitude_change,
+                          solve_time_s=summary.solve_time_s, samples=summary.samples)
+        out: list[Action] = [PublishTrajectory(traj, p.replan, traj.end),
+                             Status(Level.OK, code, "replan published" if p.replan
+                                    else "trajectory published", values)]
+        # A newer prediction arrived while this was planned (before the commitment): plan it.
+        if not p.replan and self.latest is not None and self.latest is not p.prediction and \
+                _moved(p.prediction, self.latest, self.t_f_tolerance, self.replan_tolerance):
+            out += self._request(now, self.latest, replan=False)
+        return out
+
+    def _late_plan(self, now: float, p: _Pending) -> list[Action]:
+        text = f"plan late by {now - p.start:.3f} s (sim) for its start {p.start:.3f} s"
+        if p.replan:
+            return [Status(Level.WARN, StatusCode.REPLAN_FAILED, text + "; active trajectory kept",
+                           {"latency": now - p.issued})]
+        self._late += 1
+        if self._late >= self.max_late:
+            self._late = 0
+            if self.active is not None:  # a published (scheduled) plan stays
+                return [Status(Level.WARN, StatusCode.PLAN_LATE, text + "; published plan kept")]
+            return self._hold(now, HoldReason.PLAN_LATE,
+                              "planning repeatedly slower than the latency allowance")
+        out: list[Action] = [Status(Level.WARN, StatusCode.PLAN_LATE,
+                                    text + "; replanning with a later start",
+                                    {"latency": now - p.issued})]
+        return out + self._request(now, self.latest or p.prediction, replan=False)
+
+    def _plan_failed(self, now: float, p: _Pending, hold: HoldReason, reason: str) -> list[Action]:
+        a = self.active
+        if p.replan or (a is not None and self.phase is Phase.SCHEDULED):
+            latest = self.latest or p.prediction
+            dev = float(np.linalg.norm(np.asarray(latest.grasp_position) - a.grasp_position)) \
+                if a is not None else math.inf
+            if a is not None and dev <= self.consistency_tolerance:
+                return [Status(Level.WARN, StatusCode.REPLAN_FAILED,
+                               f"replan failed ({reason}); active trajectory kept",
+                               {"grasp_deviation": dev})]
+            return self._hold(now, HoldReason.ACTIVE_INFEASIBLE,
+                              f"replan failed ({reason}) and the latest prediction is {dev:.4f} m "
+                              "from the active trajectory's grasp point (> "
+                              "capture.consistency_tolerance)")
+        return self._hold(now, hold, reason)
+
+    def _hold(self, now: float, reason: HoldReason, detail: str) -> list[Action]:
+        self.phase = Phase.HOLDING
+        self.hold_reason = reason
+        self.active = None
+        self.planned_for = None
+        out: list[Action] = [Status(Level.ERROR, StatusCode.HOLDING, f"holding: {detail}",
+                                    {"reason": reason.value})]
+        if self.joints is not None:
+            pos = np.clip(self.joints.positions, self.lower, self.upper)
+            out.insert(0, Hold(now, pos, reason, detail))
+        return out
+
+
+# ----------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SearchWindow:
+    """Where the capture-time search looks: reference time ``t_ref`` [s] and the window
+    ``[t_ref + lead, t_ref + horizon]``."""
+
+    t_ref: float
+    lead: float
+    horizon: float
+
+
+class PredictionGate:
+    """The capture-time search's decisions (see the module docstring)."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        s = scenario
+        self.t0 = float(s["sim.observation_time"])
+        self.lead = float(s["capture.lead_time"])
+        self.horizon = float(s["capture.horizon"])
+        self.period = float(s["capture.prediction_period"])
+        self.refine_period = float(s["capture.refine_period"])
+        self.refine_window = float(s["capture.refine_window"])
+        self.refine_tolerance = float(s["capture.refine_tolerance"])
+        self.estimate_timeout = float(s["capture.estimate_timeout"])
+        self.t_f_tolerance = float(s["capture.t_f_tolerance"])
+        self.replan_tolerance = float(s["planner.replan_tolerance"])
+        self.consistency_tolerance = float(s["capture.consistency_tolerance"])
+        ahead = float(s["capture.search_ahead"])
+        self.search_from = self.t0 - ahead if ahead > 0 else -math.inf
+        self.converged_p = float(s["estimator.converged_position_std"])
+        self.converged_w = float(s["estimator.converged_angular_velocity_std"])
+        self.published: Any = None  # the last published CapturePrediction
+        self.committed_t_f: float | None = None
+        self.committed_grasp: np.ndarray | None = None
+        self.committed_start: float | None = None
+        self._last_search: float | None = None
+        self.publish_count = 0
+
+    def committed(self, now: float) -> bool:
+        """True once the clock has passed the start of a received capture trajectory."""
+        return self.committed_start is not None and now >= self.committed_start
+
+    def on_trajectory(self, now: float, start: float, points: int) -> None:
+        """A trajectory was sent to the arm: two or more points commit the published prediction
+        at ``start``; a one-point (hold) trajectory cancels the commitment."""
+        if points < 2:
+            self.committed_start = None
+            self.committed_t_f = None
+            self.committed_grasp = None
+            return
+        self.committed_start = float(start)
+        if self.published is not None:
+            self.committed_t_f = float(self.published.t_f)
+            self.committed_grasp = np.asarray(self.published.grasp_position, float).copy()
+
+    def on_estimate(self, now: float, stamp: float, position_std: float,
+                    angular_velocity_std: float) -> SearchWindow | Status | None:
+        """Whether to search on an estimate taken at ``stamp`` [s]: the window, a Status saying
+        why not, or None (not due yet)."""
+        if not (math.isfinite(stamp) and math.isfinite(position_std)
+                and math.isfinite(angular_velocity_std)):
+            return Status(Level.ERROR, StatusCode.BAD_INPUT, "target estimate not finite")
+        if now - stamp > self.estimate_timeout:
+            return Status(Level.WARN, StatusCode.ESTIMATE_STALE,
+                          f"target estimate from {stamp:.3f} s is stale at {now:.3f} s "
+                          "(capture.estimate_timeout)")
+        if not (position_std < self.converged_p and angular_velocity_std < self.converged_w):
+            return Status(Level.WARN, StatusCode.ESTIMATE_NOT_CONVERGED,
+                          "waiting for the estimator to converge",
+                          {"position_std": position_std,
+                           "angular_velocity_std": angular_velocity_std})
+        if stamp < self.search_from:
+            return None
+        committed = self.committed(now) and self.committed_t_f is not None
+        period = self.refine_period if committed else self.period
+        if self._last_search is not None and 0.0 <= stamp - self._last_search < period - 1e-9:
+            return None
+        self._last_search = stamp
+        if committed:
+            assert self.committed_t_f is not None
+            t_ref = stamp
+            lo = max(self.committed_t_f - self.refine_window, stamp + 1e-3) - t_ref
+            hi = self.committed_t_f + self.refine_window - t_ref
+            if hi <= lo:
+                return None  # t_f has passed
+            return SearchWindow(t_ref, lo, hi)
+        t_ref = max(stamp, self.t0)
+        return SearchWindow(t_ref, self.lead, self.horizon)
+
+    def on_search_result(self, now: float, pred: Any) -> list[Action]:
+        """A search result (``core.capture.CapturePrediction``): publish it or say why not."""
+        values = {"t_f": float(pred.t_f), "cos_beta": float(pred.cos_beta),
+                  "status": str(pred.status.value)}
+        finite = all(np.all(np.isfinite(np.asarray(x, float))) for x in (
+            pred.t_f, pred.cos_beta, pred.grasp_position, pred.grasp_velocity,
+            pred.target_orientation, pred.target_angular_velocity))
+        if not finite or pred.status is CaptureStatus.UNREACHABLE:
+            return [Status(Level.ERROR, StatusCode.NO_CAPTURE,
+                           f"no capture: {pred.reason}" if finite else
+                           "no capture: non-finite prediction", values)]
+        committed = self.committed(now) and self.committed_grasp is not None
+        if committed:
+            assert self.committed_grasp is not None
+            dev = float(np.linalg.norm(np.asarray(pred.grasp_position) - self.committed_grasp))
+            values["grasp_deviation"] = dev
+            if dev > self.consistency_tolerance:
+                return [Status(Level.ERROR, StatusCode.INCONSISTENT,
+                               f"committed plan inconsistent with the target estimate: grasp "
+                               f"point at t_f moved {dev:.3f} m (> capture.consistency_tolerance)",
+                               values)]
+            last = self.published
+            moved = last is None or float(np.linalg.norm(
+                np.asarray(pred.grasp_position) - np.asarray(last.grasp_position))) \
+                > self.refine_tolerance or abs(pred.t_f - last.t_f) > self.t_f_tolerance
+        else:
+            last = self.published
+            moved = last is None or abs(pred.t_f - last.t_f) > self.t_f_tolerance or float(
+                np.linalg.norm(np.asarray(pred.grasp_position) - np.asarray(last.grasp_position))
+            ) > self.replan_tolerance
+        level = Level.OK if pred.ok else Level.WARN
+        if not moved:
+            return [Status(level, StatusCode.PREDICTION_UNCHANGED, pred.reason, values)]
+        self.published = pred
+        self.publish_count += 1
+        return [PublishPrediction(pred, committed),
+                Status(level, StatusCode.PREDICTION_PUBLISHED, "new prediction: " + pred.reason,
+                       values)]

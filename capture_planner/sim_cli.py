@@ -1,0 +1,73 @@
+"""``capture-sim``: the closed loop without ROS (``core.loop``), in sim time, deterministic per seed.
+
+    capture-sim --config FILE [--seed S] [--replan | --no-replan] [--output run.json]
+
+Runs the world, sensor, estimator, capture-time search, supervisor and planner of the node suite in
+one process as fast as the machine allows, prints the outcome and writes it as JSON (keys of
+``core.loop.RunResult``: captured, status, miss_distance [m], relative_speed [m/s], cos_beta, t_f
+[s], max_base_attitude_change [rad], peak_torque [N m], replans, plan_latency_s [s, sim, median],
+wall_s, grasp_sigma [m], reason).  Exit code 0 when captured, 1 when not, 2 on a bad command line
+or configuration.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .core.config import ConfigError, load_scenario
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="capture-sim", description=__doc__.split("\n\n")[0])
+    p.add_argument("--config", required=True, help="scenario parameter file (YAML)")
+    p.add_argument("--seed", type=int, default=None, help="sensor noise seed (default sim.seed)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--replan", dest="replan", action="store_true", default=None,
+                   help="replan during the approach (default planner.replan)")
+    g.add_argument("--no-replan", dest="replan", action="store_false",
+                   help="fly the committed plan open loop")
+    p.add_argument("--output", default=None, help="run JSON file to write")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = _parser().parse_args(argv)
+    except SystemExit as exc:  # argparse: 2 on a bad command line, 0 for --help
+        return int(exc.code or 0)
+    try:
+        scenario = load_scenario(args.config)
+        from .core.dynamics import dynamics_from_scenario
+
+        if not dynamics_from_scenario(scenario).model.planar:
+            raise ConfigError("only the planar root joint is supported by the planner "
+                              "(scenario.root_joint: planar)")
+    except (ConfigError, ValueError, OSError) as exc:
+        print(f"capture-sim: error: {exc}", file=sys.stderr)
+        return 2
+    from .core.loop import HeadlessRunner, RunStatus
+
+    seed = int(scenario["sim.seed"]) if args.seed is None else args.seed
+    with HeadlessRunner(scenario) as runner:
+        result = runner.run(seed, replan=args.replan)
+    if result.status == RunStatus.ERROR:
+        print(f"capture-sim: error: {result.reason}", file=sys.stderr)
+    print(f"{result.status}: miss {result.miss_distance * 1000:.2f} mm, relative speed "
+          f"{result.relative_speed:.4f} m/s, cos beta {result.cos_beta:.5f}, t_f {result.t_f:.3f} s,"
+          f" max base attitude change {result.max_base_attitude_change:.4f} rad, peak torque "
+          f"{result.peak_torque:.3f} N m, {result.replans} replans, grasp sigma "
+          f"{result.grasp_sigma * 1000:.2f} mm, {result.wall_s:.1f} s wall")
+    if args.output:
+        try:
+            Path(args.output).write_text(json.dumps(result.to_dict(), indent=2) + "\n")
+        except OSError as exc:
+            print(f"capture-sim: error: cannot write {args.output}: {exc}", file=sys.stderr)
+            return 2
+    return 0 if result.captured else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
