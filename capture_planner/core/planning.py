@@ -71,7 +71,9 @@ class CapturePlanner:
         if self._previous is not None and self._previous.ok:
             warm = self.ocp.solve(request.theta0, request.grasp_position, request.horizon, pose0,
                                   rates, guess=self._previous)
-            if warm.ok:
+            if warm.ok or (rates is not None and np.any(np.asarray(rates))):
+                # From a moving arm (a replan during the approach) the previous plan is the right
+                # guess; cold starts from rest on every IK branch only cost time.
                 return warm
         best, _ = self.ocp.solve_branches(request.theta0, request.grasp_position, request.horizon,
                                           pose0, rates)
