@@ -116,6 +116,9 @@ SCHEMA: tuple[Param, ...] = (
           "started, the planner replans.", check=_positive),
     Param("capture.consistency_tolerance", "double", 0.05, "After the plan is committed: ERROR if "
           "the estimate moves the committed grasp point this far [m].", check=_positive),
+    Param("capture.reach_window", "double", 0.5, "Reachability 'check': when the free optimum is "
+          "out of reach, search with the workspace predicate within this of it first [s], then "
+          "over the whole window.", check=_positive),
     Param("capture.search_ahead", "double", 0.0, "Search for the capture time only from this "
           "long before t0 on [s] (earlier estimates are not searched); 0: from the first "
           "converged estimate.", check=_non_negative),

@@ -218,6 +218,7 @@ class HeadlessRunner:
         sup = Supervisor(nominal, model.lower, model.upper, model.effort, replan=replan)
         search_settings = CaptureSettings.from_scenario(nominal)
         reach_mode = str(nominal["capture.reachability"])
+        reach_window = float(nominal["capture.reach_window"])
         com_of = FastFunction(dyn.f_com)
         latency_first = float(truth["sim.planning_latency"])
         latency_replan = float(truth["sim.replan_latency"])
@@ -257,8 +258,18 @@ class HeadlessRunner:
             if reach_mode == "check" and pred.ok and not committed:
                 point = np.asarray(pred.grasp_position, float).reshape(1, 3)
                 if not bool(reachable(q, 0.0)(point)[0]):
-                    pred = find_capture_time(state, props, settings, com, t_now=window.t_ref,
-                                             reachable=reachable(q, margin))
+                    # Out of reach: search with the workspace predicate, first only within
+                    # capture.reach_window of the free optimum (an estimate error of a few mm
+                    # moves the optimum little), then over the whole window.
+                    near = dataclasses.replace(
+                        settings, lead_time=max(window.lead, pred.t_f - window.t_ref - reach_window),
+                        horizon=min(window.horizon, pred.t_f - window.t_ref + reach_window))
+                    pred_near = find_capture_time(state, props, near, com, t_now=window.t_ref,
+                                                  reachable=reachable(q, margin)) \
+                        if near.horizon > near.lead_time else None
+                    pred = pred_near if pred_near is not None and pred_near.ok else \
+                        find_capture_time(state, props, settings, com, t_now=window.t_ref,
+                                          reachable=reachable(q, margin))
             return pred
 
         def handle(actions: list[Any]) -> None:
