@@ -28,11 +28,12 @@ from .sampling import SampleSolver, build_plan
 
 @dataclass(frozen=True)
 class PlanRequest:
-    """Boundary of one plan: joint angles at t0 [rad], grasp point in world [m], horizon
-    t_f - t0 [s], base pose at t0 (planar [x, y, yaw]; free root [x, y, z, qx, qy, qz, qw] of
-    base_link in world), grasp point velocity at t_f [m/s], cos(beta) of Eq. 8, measured joint
-    rates at t0 [rad/s] (None: zero; replanning starts from a moving arm) and the target attitude
-    at t_f [qx, qy, qz, qw] (world; used by the approach cone)."""
+    """Boundary of one plan: joint angles at the start [rad], grasp point in world [m], horizon
+    t_f - t_start [s], base pose at the start (planar [x, y, yaw]; free root
+    [x, y, z, qx, qy, qz, qw] of base_link in world), grasp point velocity at t_f [m/s], cos(beta)
+    of Eq. 8, measured joint rates at the start [rad/s] (None: zero; replanning starts from a
+    moving arm), the target attitude at t_f [qx, qy, qz, qw] (world; used by the approach cone)
+    and an override of ``planner.samples`` for this request (None: the scenario's)."""
 
     theta0: np.ndarray
     grasp_position: np.ndarray
@@ -42,6 +43,7 @@ class PlanRequest:
     cos_beta: float = math.nan
     theta_dot0: np.ndarray | None = None
     grasp_orientation: np.ndarray | None = None
+    samples: int | None = None
 
 
 class CapturePlanner:
@@ -68,14 +70,17 @@ class CapturePlanner:
 
     def nominal(self, request: PlanRequest) -> OCPResult:
         """Nominal OCP: warm start from the previous nominal, else (or on failure) every IK branch."""
-        pose0, dtheta0 = request.base_pose0, request.theta_dot0
+        pose0 = request.base_pose0
+        rates = request.theta_dot0
         if self._previous is not None and self._previous.ok:
             warm = self.ocp.solve(request.theta0, request.grasp_position, request.horizon, pose0,
-                                  dtheta0, guess=self._previous)
-            if warm.ok:
+                                  rates, guess=self._previous)
+            if warm.ok or (rates is not None and np.any(np.asarray(rates))):
+                # From a moving arm (a replan during the approach) the previous plan is the right
+                # guess; cold starts from rest on every IK branch only cost time.
                 return warm
         best, _ = self.ocp.solve_branches(request.theta0, request.grasp_position, request.horizon,
-                                          pose0, dtheta0)
+                                          pose0, rates)
         return best
 
     def plan(self, request: PlanRequest) -> Plan:
@@ -90,8 +95,9 @@ class CapturePlanner:
         nominal = self.nominal(request)
         if nominal.ok:
             self._previous = nominal
+        samples = self.samples if request.samples is None else int(request.samples)
         return build_plan(self.ocp, request.theta0, r, request.horizon, capture,
-                          base_pose0=request.base_pose0, samples=self.samples,
+                          base_pose0=request.base_pose0, samples=samples,
                           sampler=self.sampler, seed=int(s["planner.seed"]),
                           sigma_initial=s["planner.sigma_initial"],
                           sigma_final=s["planner.sigma_final"], workers=self.solver.workers,
