@@ -18,6 +18,7 @@ import time
 import numpy as np
 
 from .core.config import ConfigError, load_scenario
+from .core.preflight import check_scenario
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -39,6 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         scenario = load_scenario(args.config)
+        check_scenario(scenario)  # URDF, inertias, target, initial state: one line, exit 2
         if args.intervals is not None:
             scenario = scenario.with_overrides(**{"planner.intervals": args.intervals})
         for name, val in (("samples", args.samples), ("seed", args.seed), ("workers", args.workers)):

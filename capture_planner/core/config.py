@@ -34,6 +34,103 @@ class ConfigError(ValueError):
     """A scenario file or parameter set is invalid; the message names the offending key."""
 
 
+# Limits of the parameter-file reader (they bound reading the file, they are not scenario keys): a
+# scenario file is a few kilobytes of flat groups; these leave ample room and stop a file crafted
+# to exhaust memory or the stack (alias "billion laughs", deeply nested flow collections).
+MAX_FILE_BYTES = 1 << 20
+"""Largest parameter file read [bytes]."""
+MAX_NESTING_DEPTH = 32
+"""Deepest nesting of mappings/sequences in a parameter file."""
+QUOTE_CHARS = 60
+"""Error messages quote at most this many characters of a value."""
+
+
+def short_repr(value: Any, limit: int = QUOTE_CHARS) -> str:
+    """``repr(value)`` cut to ``limit`` characters (with a marker and the full length) — an error
+    message never echoes a huge value.  Large containers are not rendered in full first."""
+    if isinstance(value, (list, tuple)) and len(value) > limit:
+        value = list(value[:limit])
+        text = repr(value)[:-1] + ", ..."
+    else:
+        text = repr(value)
+    if len(text) <= limit:
+        return text
+    return f"{text[:limit]}... ({len(text)} characters)"
+
+
+class _BoundedSafeLoader(yaml.SafeLoader):
+    """PyYAML's safe loader without anchors/aliases and with a bounded nesting depth.
+
+    Aliases are refused rather than expanded: a 1 KB file of nested aliases expands to gigabytes
+    (and ROS 2 parameter files have no use for them)."""
+
+    def __init__(self, stream: str) -> None:
+        super().__init__(stream)
+        self._depth = 0
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        event = self.peek_event()
+        if isinstance(event, yaml.AliasEvent):
+            raise yaml.composer.ComposerError(None, None, f"alias '*{event.anchor}' not allowed "
+                                              "(anchors and aliases are not supported)",
+                                              event.start_mark)
+        if getattr(event, "anchor", None) is not None:
+            raise yaml.composer.ComposerError(None, None, f"anchor '&{event.anchor}' not allowed "
+                                              "(anchors and aliases are not supported)",
+                                              event.start_mark)
+        nested = isinstance(event, (yaml.SequenceStartEvent, yaml.MappingStartEvent))
+        if nested:
+            self._depth += 1
+            if self._depth > MAX_NESTING_DEPTH:
+                raise yaml.composer.ComposerError(None, None, "nesting deeper than "
+                                                  f"{MAX_NESTING_DEPTH} levels", event.start_mark)
+        try:
+            return super().compose_node(parent, index)
+        finally:
+            if nested:
+                self._depth -= 1
+
+
+def _yaml_error_text(exc: yaml.YAMLError) -> str:
+    """One short line for a YAML error: the problem and its line/column (no source snippet)."""
+    problem = getattr(exc, "problem", None) or getattr(exc, "context", None) or str(exc)
+    mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
+    where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+    return f"{str(problem).splitlines()[0][:120]}{where}"
+
+
+def safe_load_yaml(path: str | Path, what: str = "config file") -> Any:
+    """Parse a YAML file with the bounded loader; every problem is one ``ConfigError`` line naming
+    the file (missing, a directory, too large, not UTF-8, not YAML, aliases, too deep)."""
+    path = Path(path)
+    try:
+        if path.is_dir():
+            raise ConfigError(f"{what} {path}: is a directory, expected a YAML file")
+        with path.open("rb") as f:
+            data = f.read(MAX_FILE_BYTES + 1)
+    except FileNotFoundError:
+        raise ConfigError(f"{what} not found: {path}") from None
+    except OSError as exc:
+        raise ConfigError(f"{what} {path}: cannot be read ({exc.strerror or exc})") from None
+    if len(data) > MAX_FILE_BYTES:
+        raise ConfigError(f"{what} {path}: larger than {MAX_FILE_BYTES} bytes")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{what} {path}: not a UTF-8 text file (byte {exc.start})") from None
+    if "\x00" in text:
+        raise ConfigError(f"{what} {path}: not a text file (NUL byte)")
+    loader = _BoundedSafeLoader(text)
+    try:
+        return loader.get_single_data()
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{what} {path}: not valid YAML: {_yaml_error_text(exc)}") from None
+    except RecursionError:  # defensive: the depth bound should make this unreachable
+        raise ConfigError(f"{what} {path}: nesting too deep") from None
+    finally:
+        loader.dispose()
+
+
 @dataclass(frozen=True)
 class Param:
     """One scenario parameter: dotted key, kind, default, description (with units)."""
@@ -251,7 +348,7 @@ def flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 def _coerce(p: Param, value: Any) -> Any:
     """Check and convert one value to its declared kind; raise ConfigError naming the key."""
     def bad(msg: str) -> ConfigError:
-        return ConfigError(f"config key '{p.key}': {msg} (got {value!r})")
+        return ConfigError(f"config key '{p.key}': {msg} (got {short_repr(value)})")
 
     if p.kind == "double":
         if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -298,7 +395,8 @@ def validate(flat: dict[str, Any]) -> dict[str, Any]:
     """Validate a flat {dotted key: value} dict against SCHEMA and fill in defaults."""
     for key in flat:
         if key not in SCHEMA_BY_KEY:
-            raise ConfigError(f"config key '{key}': unknown key (not in the scenario schema)")
+            raise ConfigError(f"config key '{short_repr(key)[1:-1]}': unknown key (not in the "
+                              "scenario schema)")
     out: dict[str, Any] = {}
     for p in SCHEMA:
         out[p.key] = _coerce(p, flat[p.key]) if p.key in flat else _coerce(p, p.default)
@@ -309,12 +407,7 @@ def read_parameter_file(path: str | Path) -> dict[str, Any]:
     """Read a ROS 2 parameter file and return its flattened ``ros__parameters`` (all node sections
     merged in file order, ``/**`` first)."""
     path = Path(path)
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"config file not found: {path}") from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"config file {path}: not valid YAML: {exc}") from None
+    doc = safe_load_yaml(path)
     if not isinstance(doc, dict) or not doc:
         raise ConfigError(f"config file {path}: expected a ROS 2 parameter file "
                           "('/**: {ros__parameters: {...}}')")
@@ -322,10 +415,12 @@ def read_parameter_file(path: str | Path) -> dict[str, Any]:
     sections = sorted(doc.items(), key=lambda kv: kv[0] != "/**")
     for node_name, section in sections:
         if not isinstance(section, dict) or "ros__parameters" not in section:
-            raise ConfigError(f"config file {path}: section '{node_name}' has no 'ros__parameters'")
+            raise ConfigError(f"config file {path}: section '{short_repr(node_name)[1:-1]}' has no "
+                              "'ros__parameters'")
         params = section["ros__parameters"]
         if not isinstance(params, dict):
-            raise ConfigError(f"config file {path}: '{node_name}.ros__parameters' must be a mapping")
+            raise ConfigError(f"config file {path}: '{short_repr(node_name)[1:-1]}.ros__parameters' "
+                              "must be a mapping")
         flat.update(flatten(params))
     flat.pop("use_sim_time", None)
     return flat
@@ -354,8 +449,13 @@ class Scenario:
 
     def resolve_path(self, relative: str) -> Path:
         """Resolve a path from the config: absolute, next to the config file, or in the package."""
+        if not relative.strip():
+            raise ConfigError("config key 'scenario.urdf': empty (set the robot's URDF file)")
         p = Path(relative)
         if p.is_absolute():
+            if p.is_dir():
+                raise ConfigError(f"config key 'scenario.urdf': {p} is a directory, expected a "
+                                  "URDF file")
             return p
         candidates = []
         if self.source is not None:
@@ -369,8 +469,12 @@ class Scenario:
         except Exception:
             pass
         for c in candidates:
-            if c.exists():
+            if c.is_file():
                 return c.resolve()
+        for c in candidates:
+            if c.is_dir():
+                raise ConfigError(f"config key 'scenario.urdf': {c} is a directory, expected a "
+                                  "URDF file")
         raise ConfigError(f"config key 'scenario.urdf': file not found: {relative} "
                           f"(looked in {', '.join(str(c.parent) for c in candidates)})")
 

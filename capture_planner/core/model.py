@@ -17,6 +17,9 @@ from lxml import etree
 
 from .config import Scenario
 
+MAX_URDF_BYTES = 16 << 20
+"""Largest URDF read [bytes] (meshes are not loaded; a robot description is far smaller)."""
+
 
 class URDFError(ValueError):
     """The robot description is unusable; the message names the element."""
@@ -214,13 +217,25 @@ def load_urdf(path: str | Path, root_joint: str = "planar", end_effector: str | 
     if root_joint not in ROOT_JOINTS:
         raise URDFError(f"root joint '{root_joint}' unknown: use one of {', '.join(ROOT_JOINTS)}")
     try:
-        text = path.read_bytes()
+        if path.is_dir():
+            raise URDFError(f"{path}: is a directory, expected a URDF file")
+        with path.open("rb") as f:
+            text = f.read(MAX_URDF_BYTES + 1)
     except FileNotFoundError:
         raise URDFError(f"URDF file not found: {path}") from None
+    except OSError as exc:
+        raise URDFError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    if len(text) > MAX_URDF_BYTES:
+        raise URDFError(f"{path}: larger than {MAX_URDF_BYTES} bytes")
     try:
-        xml_root = etree.fromstring(text)
+        # No entity expansion, no network: a URDF has no use for a DTD (and an entity bomb would
+        # otherwise be expanded here or by yourdfpy's parser).
+        parser = etree.XMLParser(resolve_entities=False, no_network=True, huge_tree=False)
+        xml_root = etree.fromstring(text, parser)
     except etree.XMLSyntaxError as exc:
-        raise URDFError(f"{path}: not well-formed XML: {exc}") from None
+        raise URDFError(f"{path}: not well-formed XML: {str(exc)[:200]}") from None
+    if xml_root.getroottree().docinfo.doctype:
+        raise URDFError(f"{path}: a DOCTYPE (DTD, entities) is not allowed in a URDF")
     if xml_root.tag != "robot":
         raise URDFError(f"{path}: root element is <{xml_root.tag}>, expected <robot>")
     _check_attribute_syntax(xml_root)

@@ -10,6 +10,7 @@ script sets it), else against the package.
 from __future__ import annotations
 
 import math
+import sys
 import threading
 from collections.abc import Callable
 from pathlib import Path
@@ -156,6 +157,7 @@ def load_node_scenario(node: Node, diag: DiagnosticsPublisher | None = None) -> 
     try:
         return scenario_from_parameters(node)
     except ConfigError as exc:
+        node.__dict__["config_error"] = str(exc)  # spin_node exits 2 with it
         node.get_logger().error(f"bad parameters: {exc}")
         if diag is not None:
             diag.publish(diagnostics.ERROR, f"bad parameters: {exc}")
@@ -168,13 +170,44 @@ def scenario_value(scenario: Scenario | None, key: str) -> Any:
     return scenario[key] if scenario is not None else SCHEMA_BY_KEY[key].default
 
 
+def params_files(args: list[str]) -> list[str]:
+    """The ``--params-file FILE`` arguments of a ROS command line."""
+    return [args[i + 1] for i, a in enumerate(args[:-1]) if a == "--params-file"]
+
+
+def _config_exit(message: str) -> None:
+    """A configuration error of a node process: one line on stderr, exit code 2."""
+    print(f"{sys.argv[0].rsplit('/', 1)[-1]}: error: {' '.join(message.split())[:400]}",
+          file=sys.stderr)
+    raise SystemExit(2)
+
+
 def spin_node(make_node: Callable[[], Node], args: list[str] | None = None) -> None:
-    """Standard ``main``: init, build the node, spin on a multi-threaded executor, clean shutdown
-    on Ctrl-C."""
-    rclpy.init(args=args)
+    """Standard ``main``: check the parameter files (the whole scenario, with the bounded YAML
+    reader, before rcl parses them), init, build the node, spin on a multi-threaded executor,
+    clean shutdown on Ctrl-C.  A configuration error is one line on stderr and exit code 2."""
+    from rclpy.exceptions import ParameterException
+
+    from capture_planner.core.config import load_scenario
+    from capture_planner.core.preflight import check_scenario
+
+    for path in params_files(list(sys.argv if args is None else args)):
+        try:
+            check_scenario(load_scenario(path))
+        except ConfigError as exc:
+            _config_exit(str(exc))
+    try:
+        rclpy.init(args=args)
+    except Exception as exc:  # rcl: unparsable arguments or parameter file
+        _config_exit(f"ROS arguments: {exc}")
     node = None
     try:
-        node = make_node()
+        try:
+            node = make_node()
+        except (ConfigError, ParameterException) as exc:
+            _config_exit(f"bad parameters: {exc}")
+        if getattr(node, "config_error", None):
+            _config_exit(f"bad parameters: {node.config_error}")
         executor = MultiThreadedExecutor(num_threads=2)
         executor.add_node(node)
         executor.spin()

@@ -45,6 +45,7 @@ class SuiteResult:
     plan_status: dict[str, Any] | None = None
     published: dict[str, int] = field(default_factory=dict)
     error: str | None = None
+    start_failed: str | None = None  # the node (or node process) that could not start
 
     @property
     def captured(self) -> bool:
@@ -163,10 +164,12 @@ def run_suite(config: str | Path = DEFAULT_CONFIG, bag: str | Path | None = None
     from rclpy.signals import SignalHandlerOptions
 
     from capture_planner.core.config import load_scenario
+    from capture_planner.core.preflight import check_scenario
     from capture_planner.nodes.recorder import Recorder
 
     config = Path(config).resolve()
     scenario = load_scenario(config)  # validates before anything starts (ConfigError)
+    check_scenario(scenario)  # URDF, inertias, target, initial state (ConfigError)
     bag_path = Path(bag) if bag else default_bag_path(scenario.name)
     bag_path.parent.mkdir(parents=True, exist_ok=True)
     result = SuiteResult(bag=bag_path)
@@ -198,13 +201,16 @@ def run_suite(config: str | Path = DEFAULT_CONFIG, bag: str | Path | None = None
 
             for cls in (TargetEstimator, CaptureTime, Planner):
                 nodes.append(cls(context=ctx, cli_args=cli))
+                _check_built(nodes[-1])
             sim = DynamicsSim(context=ctx, cli_args=cli + ["-p", "autostart:=false"])
             nodes.append(sim)
+            _check_built(sim)
         spinner.start(nodes)
         # Start the clock only once the recorder and the nodes see each other (no lost messages)
         # and every node has said it is ready (the planner has built its OCP).
-        _wait_for_graph(recorder, monitor_node, timeout=60.0)
-        _wait_ready(monitor, timeout=120.0)
+        _wait_for_graph(recorder, monitor_node, timeout=60.0,
+                        check=lambda: _startup_failure(monitor, children))
+        _wait_ready(monitor, timeout=120.0, children=children)
         if sim is not None:
             if sim.world is None:
                 raise RuntimeError("dynamics_sim could not start (see its diagnostics)")
@@ -225,6 +231,8 @@ def run_suite(config: str | Path = DEFAULT_CONFIG, bag: str | Path | None = None
         result.statuses = dict(monitor.statuses)
     except KeyboardInterrupt:
         result.error = "interrupted"
+    except NodeStartError as exc:
+        result.error, result.start_failed = f"{type(exc).__name__}: {exc}", exc.node
     except Exception as exc:
         result.error = f"{type(exc).__name__}: {exc}"
     finally:
@@ -260,14 +268,44 @@ def run_suite(config: str | Path = DEFAULT_CONFIG, bag: str | Path | None = None
 READY_NODES = ("target_estimator", "capture_time", "planner", "dynamics_sim")
 
 
-def _wait_ready(monitor: _Monitor, timeout: float) -> None:
+class NodeStartError(RuntimeError):
+    """A node of the suite reported (ERROR before the clock starts) or showed (its process
+    exited) that it cannot start; the suite stops at once.  ``node`` names it."""
+
+    def __init__(self, node: str, message: str) -> None:
+        super().__init__(message)
+        self.node = node
+
+
+def _startup_failure(monitor: _Monitor, children: list[subprocess.Popen] | None = None) -> None:
+    """Raise ``NodeStartError`` when a node reports ERROR before the clock starts (nothing has
+    been measured yet: an ERROR then means it could not build itself) or a node process exited."""
+    for name in READY_NODES:
+        st = monitor.statuses.get(name, {})
+        if st.get("level") == 2:
+            raise NodeStartError(name, f"{name} cannot start: {st.get('message')}")
+    for c in children or []:
+        if c.poll() is not None:
+            raise NodeStartError(c.args[2].rsplit(".", 1)[-1],
+                                 f"node process {c.args[2]} exited with code {c.returncode}")
+
+
+def _check_built(node: Any) -> None:
+    """An in-process node that reports ERROR right after construction cannot start: stop now
+    rather than after the discovery timeout."""
+    diag = getattr(node, "diag", None)
+    if diag is not None and diag.level == 2:
+        raise NodeStartError(diag.name, f"{diag.name} cannot start: {diag.message}")
+
+
+def _wait_ready(monitor: _Monitor, timeout: float,
+                children: list[subprocess.Popen] | None = None) -> None:
     """Wait until every node has published a status and the planner reports 'ready'."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         st = monitor.statuses
         planner = st.get("planner", {})
-        if planner.get("level") == 2:
-            raise RuntimeError(f"planner failed to start: {planner.get('message')}")
+        _startup_failure(monitor, children)
         if all(n in st for n in READY_NODES) and planner.get("message", "").startswith("ready"):
             return
         time.sleep(0.05)
@@ -290,13 +328,17 @@ def _drain(recorder: Any, quiet_s: float = 0.5, timeout: float = 20.0) -> None:
         time.sleep(0.05)
 
 
-def _wait_for_graph(recorder: Any, monitor: Any, timeout: float) -> None:
-    """Wait until every publishing node has been discovered by the recorder (bounded)."""
+def _wait_for_graph(recorder: Any, monitor: Any, timeout: float,
+                    check: Any = None) -> None:
+    """Wait until every publishing node has been discovered by the recorder (bounded); ``check()``
+    is called while waiting (raises to stop at once)."""
     from capture_msgs_py.topics import CLOCK, JOINT_STATES, PLANNER_TRAJECTORY, TARGET_STATE
 
     deadline = time.monotonic() + timeout
     wanted = (CLOCK, JOINT_STATES, TARGET_STATE, PLANNER_TRAJECTORY)
     while time.monotonic() < deadline:
+        if check is not None:
+            check()
         matched = recorder.matched_publishers()
         if all(monitor.count_publishers(t) > 0 for t in wanted) and all(
                 matched.get(t, 0) > 0 for t in wanted):
@@ -372,9 +414,11 @@ def main(argv: list[str] | None = None) -> int:
         result = run_suite(args.config, args.bag, args.processes, args.domain_id, args.timeout,
                            quiet=args.quiet, executor=args.executor)
     except ConfigError as exc:
-        print(f"capture-suite: {exc}", file=sys.stderr)
+        print(f"capture-suite: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     print(format_summary(result))
+    if result.start_failed:
+        return 2  # a node could not start on this scenario: a configuration error
     if args.report and result.bag is not None and result.bag.exists():
         from capture_planner.suite import report
 
