@@ -12,7 +12,12 @@ class BagNotFoundError(BagError, FileNotFoundError):
 
 
 class BagCorruptError(BagError):
-    """The file is not an MCAP file, or it is truncated/corrupt (try ``recover=True``)."""
+    """The file is not an MCAP file, or it is truncated/corrupt (try ``recover=True``);
+    ``offset`` is the file offset of the chunk that does not decode, when known."""
+
+    def __init__(self, message: str, offset: int | None = None) -> None:
+        super().__init__(message)
+        self.offset = offset
 
 
 class SchemaError(BagError):
