@@ -328,6 +328,15 @@ SCHEMA: tuple[Param, ...] = (
           "(Mahalanobis).", check=_positive),
     Param("estimator.converged_position_std", "double", 0.01, "Position std counted as converged "
           "[m].", check=_positive),
+    # --- time policy of every stamped input (core/time_policy.py) -----------------------------
+    Param("time.max_future", "double", 5.0, "Reject a message stamped more than this ahead of the "
+          "receiving node's clock [s, sim time] (covers the clock lag of a node at a high "
+          "real-time factor).", check=_positive),
+    Param("time.max_age", "double", 10.0, "Reject a message stamped more than this behind the "
+          "receiving node's clock [s, sim time] (the estimator uses estimator.stale_timeout).",
+          check=_positive),
+    Param("time.max_trajectory_lead", "double", 10.0, "Reject a trajectory starting more than "
+          "this after the receiving node's clock [s, sim time].", check=_positive),
 )
 
 SCHEMA_BY_KEY: dict[str, Param] = {p.key: p for p in SCHEMA}

@@ -113,6 +113,7 @@ class UpdateStatus(StrEnum):
     TIME_BACKWARDS = "time_backwards"  # stamp older than the last measurement
     DUPLICATE = "duplicate"            # stamp equal to the last measurement
     NUMERICAL = "numerical_error"      # the update produced a non-finite result; reverted
+    BAD_COVARIANCE = "bad_covariance"  # negative variance, asymmetric or not positive semi-definite
 
     @property
     def accepted(self) -> bool:
@@ -125,7 +126,7 @@ class UpdateStatus(StrEnum):
         """True for malformed input (as opposed to a statistically rejected outlier)."""
         return self in (UpdateStatus.NON_FINITE, UpdateStatus.BAD_QUATERNION,
                         UpdateStatus.TIME_BACKWARDS, UpdateStatus.DUPLICATE,
-                        UpdateStatus.NUMERICAL)
+                        UpdateStatus.NUMERICAL, UpdateStatus.BAD_COVARIANCE)
 
 
 @dataclass(frozen=True)
@@ -251,6 +252,29 @@ class TargetEstimate:
         """Normalised estimation error squared e^T P^-1 e (chi-square with 12 dof if consistent)."""
         e = self.error(truth)
         return float(e @ np.linalg.solve(self.covariance, e))
+
+
+COVARIANCE_NAMES = ("x", "y", "z", "rot_x", "rot_y", "rot_z")
+"""Axes of a 6x6 pose covariance (ROS order)."""
+
+
+def covariance_problem(cov: np.ndarray, names: tuple[str, ...] = COVARIANCE_NAMES,
+                       rel_tol: float = 1e-9) -> str | None:
+    """What is wrong with a covariance matrix (None if it is a covariance): a negative variance
+    (named by axis), asymmetry, or a negative eigenvalue (not positive semi-definite).  An
+    all-zero matrix ("unknown", ROS convention) passes: the configured noise is used then."""
+    c = np.asarray(cov, float)
+    diag = np.diag(c)
+    for name, v in zip(names, diag, strict=True):
+        if v < 0.0:
+            return f"has a negative variance {v:.3g} on {name} (not positive semi-definite)"
+    scale = max(float(np.max(np.abs(c))), 1e-300)
+    if float(np.max(np.abs(c - c.T))) > 1e-6 * scale:
+        return "is not symmetric"
+    eig = np.linalg.eigvalsh(_sym(c))
+    if float(eig[0]) < -rel_tol * scale - 1e-15:
+        return f"is not positive semi-definite (smallest eigenvalue {float(eig[0]):.3g})"
+    return None
 
 
 def _sym(m: np.ndarray) -> np.ndarray:
@@ -387,6 +411,10 @@ class TargetEstimator:
             return self._reject(UpdateStatus.NON_FINITE, f"quaternion {q.tolist()} is not finite")
         if cov_in is not None and not np.all(np.isfinite(cov_in)):
             return self._reject(UpdateStatus.NON_FINITE, "covariance is not finite")
+        if cov_in is not None:
+            problem = covariance_problem(cov_in)
+            if problem:
+                return self._reject(UpdateStatus.BAD_COVARIANCE, f"measurement covariance {problem}")
         n = float(np.linalg.norm(q))
         if n < 1e-9:
             return self._reject(UpdateStatus.BAD_QUATERNION, "quaternion has zero norm")

@@ -84,6 +84,7 @@ from capture_planner.nodes.common import (
     DiagnosticsPublisher,
     create_topic_publisher,
     load_node_scenario,
+    node_time_policy,
     scenario_value,
     spin_node,
 )
@@ -113,6 +114,7 @@ class CaptureTime(Node):
         self.consistency_tolerance = float(scenario_value(sv, "capture.consistency_tolerance"))
         self.converged_w_std = float(scenario_value(sv, "estimator.converged_angular_velocity_std"))
         self.prediction_period = float(scenario_value(sv, "capture.prediction_period"))
+        self.time_policy = node_time_policy(sv)
         self.published: Published | None = None
         self.publish_count = 0
         self.processed = 0
@@ -162,13 +164,27 @@ class CaptureTime(Node):
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
+    def _stamp_ok(self, topic: str, stamp: Any, trajectory: bool = False) -> bool:
+        """The time policy on one input (ERROR naming the topic when rejected)."""
+        name, t, now = TOPICS[topic].name, time_to_seconds(stamp), self._now()
+        check = self.time_policy.check_trajectory_start(name, t, now) if trajectory else \
+            self.time_policy.check(name, t, now)
+        if not check.ok:
+            self._status(diagnostics.ERROR, f"bad input: {check.reason}",
+                         stamp_verdict=check.verdict.value, topic=check.topic)
+        return check.ok
+
     def _on_state(self, msg: Odometry) -> None:
+        if not self._stamp_ok(TARGET_STATE, msg.header.stamp):
+            return
         with self._lock:
             self._pending = msg
             self._idle.clear()
         self._wake.set()
 
     def _on_joints(self, msg: JointState) -> None:
+        if not self._stamp_ok(JOINT_STATES, msg.header.stamp):
+            return
         pos = dict(zip(msg.name, msg.position, strict=False))
         if not all(n in pos for n in self.joint_names):
             return
@@ -178,6 +194,8 @@ class CaptureTime(Node):
                 self.q[self.dyn.model.base_nq:] = theta
 
     def _on_base(self, msg: Odometry) -> None:
+        if not self._stamp_ok(BASE_ODOM, msg.header.stamp):
+            return
         d = odometry_from_msg(msg)
         if not (np.all(np.isfinite(d.position)) and quaternion_norm_ok(d.quaternion, 1e-3)):
             return
@@ -194,6 +212,8 @@ class CaptureTime(Node):
     def _on_trajectory(self, msg: JointTrajectory) -> None:
         """A capture plan commits the prediction at its start; a one-point hold trajectory (the
         planner's answer when no feasible plan exists) cancels the commitment."""
+        if not self._stamp_ok(PLANNER_TRAJECTORY, msg.header.stamp, trajectory=True):
+            return
         with self._lock:
             if len(msg.points) < 2:
                 self.committed_start = None

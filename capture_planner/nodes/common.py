@@ -26,6 +26,7 @@ from rclpy.parameter import Parameter
 from capture_msgs_py import TOPICS, diagnostics
 from capture_msgs_py.topics import DIAGNOSTICS
 from capture_planner.core.config import SCHEMA, SCHEMA_BY_KEY, ConfigError, Scenario, scenario_from_dict
+from capture_planner.core.time_policy import TIME_POLICY_KEYS, StampCheck, TimePolicy
 
 _KIND_TO_TYPE = {
     "double": ParameterType.PARAMETER_DOUBLE,
@@ -182,6 +183,24 @@ def _config_exit(message: str) -> None:
     raise SystemExit(2)
 
 
+def msg_topic(topic: str) -> str:
+    """The ROS name of a registry topic (what error messages name)."""
+    return TOPICS[topic].name
+
+
+def node_time_policy(scenario: Scenario | None) -> TimePolicy:
+    """The time policy of a node's stamped inputs (schema defaults when the scenario could not
+    be loaded)."""
+    return TimePolicy(*(float(scenario_value(scenario, key)) for key in TIME_POLICY_KEYS))
+
+
+def report_stamp(diag: DiagnosticsPublisher, check: StampCheck) -> None:
+    """Publish the ERROR of a rejected stamp (the reason names the topic; the verdict is a
+    value)."""
+    diag.publish(diagnostics.ERROR, f"bad input: {check.reason}", stamp_verdict=check.verdict.value,
+                 topic=check.topic)
+
+
 def spin_node(make_node: Callable[[], Node], args: list[str] | None = None) -> None:
     """Standard ``main``: check the parameter files (the whole scenario, with the bounded YAML
     reader, before rcl parses them), init, build the node, spin on a multi-threaded executor,
@@ -223,5 +242,5 @@ def spin_node(make_node: Callable[[], Node], args: list[str] | None = None) -> N
 
 
 __all__ = ["DiagnosticsPublisher", "create_topic_publisher", "declare_scenario_parameters",
-           "load_node_scenario", "published_counts", "scenario_from_parameters", "scenario_value",
-           "spin_node"]
+           "load_node_scenario", "msg_topic", "node_time_policy", "params_files", "published_counts",
+           "report_stamp", "scenario_from_parameters", "scenario_value", "spin_node"]

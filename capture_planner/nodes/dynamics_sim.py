@@ -43,11 +43,14 @@ from capture_msgs_py.topics import (
     TARGET_TRUTH,
 )
 from capture_planner.core.target import rot_to_quat
+from capture_planner.core.time_policy import StampVerdict
 from capture_planner.core.world import CaptureWorld, JointTrajectoryCommand, TrajectoryError
 from capture_planner.nodes.common import (
     DiagnosticsPublisher,
     create_topic_publisher,
     load_node_scenario,
+    msg_topic,
+    node_time_policy,
     spin_node,
 )
 
@@ -65,6 +68,7 @@ class DynamicsSim(Node):
         self.declare_parameter("autostart", True)
         self.declare_parameter("stop_after_capture", 1.0)
         self.scenario = load_node_scenario(self, self.diag)
+        self.time_policy = node_time_policy(self.scenario)
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -113,6 +117,10 @@ class DynamicsSim(Node):
                                          positions=data.positions, velocities=data.velocities,
                                          efforts=data.efforts, accelerations=data.accelerations)
             with self._lock:
+                check = self.time_policy.check_trajectory_start(msg_topic(PLANNER_TRAJECTORY),
+                                                                cmd.start, world.t)
+                if not check.ok and check.verdict is not StampVerdict.STALE:
+                    raise TrajectoryError(check.reason)  # a stale start is "already past" below
                 if len(cmd.times) > 1 and cmd.start < world.t - 1e-9:
                     raise TrajectoryError(f"trajectory starts at {cmd.start:.3f} s, already past "
                                           f"(sim time {world.t:.3f} s)")

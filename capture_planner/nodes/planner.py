@@ -41,6 +41,7 @@ from capture_msgs_py import (
     time_to_seconds,
     trajectory_to_msg,
 )
+from capture_msgs_py.frames import GRASP_POINT, WORLD
 from capture_msgs_py.topics import BASE_ODOM, CAPTURE_PREDICTION, JOINT_STATES, PLANNER_TRAJECTORY
 from capture_planner.core.dynamics import dynamics_from_scenario
 from capture_planner.core.plan import Plan
@@ -49,6 +50,9 @@ from capture_planner.nodes.common import (
     DiagnosticsPublisher,
     create_topic_publisher,
     load_node_scenario,
+    msg_topic,
+    node_time_policy,
+    report_stamp,
     spin_node,
 )
 
@@ -85,6 +89,7 @@ class Planner(Node):
         self._committed_start: float | None = None
         self._latency = 0.0
         self.planner: PlannerProcess | None = None
+        self.time_policy = node_time_policy(self.scenario)
         if self.scenario is None:
             return
         s = self.scenario
@@ -120,6 +125,8 @@ class Planner(Node):
         """The robot's joint state for the initial boundary: exactly one finite position per joint
         inside the joint limits (velocities: none or one per joint), time never going back."""
         data = joint_state_from_msg(msg)
+        if not self._stamp_ok(JOINT_STATES, data.stamp):
+            return
         n = len(self.joint_names)
         if list(data.names) != list(self.joint_names):
             self.diag.publish(diagnostics.ERROR, f"joint_states: expected joints {self.joint_names}")
@@ -162,6 +169,8 @@ class Planner(Node):
                               "quaternion)")
             return
         od = odometry_from_msg(msg)
+        if not self._stamp_ok(BASE_ODOM, od.stamp):
+            return
         q = np.asarray(od.quaternion, float)
         pose = np.r_[od.position[:2], quaternion_to_yaw(q)] if self.dyn.model.planar \
             else np.r_[od.position, q]
@@ -173,6 +182,18 @@ class Planner(Node):
             self.diag.publish(diagnostics.ERROR, "capture prediction with NaN/inf ignored")
             return
         t_f = time_to_seconds(msg.header.stamp)
+        if msg.header.frame_id != WORLD or msg.child_frame_id not in (GRASP_POINT, ""):
+            self.diag.publish(diagnostics.ERROR, f"bad input: capture prediction in frame "
+                              f"'{msg.header.frame_id[:40]}' -> '{msg.child_frame_id[:40]}', "
+                              f"expected '{WORLD}' -> '{GRASP_POINT}'; ignored", topic=msg_topic(
+                                  CAPTURE_PREDICTION), input_error="wrong_frame")
+            return
+        # The stamp is the capture time t_f: at most capture.horizon after max(now, t0).
+        now = self._now()
+        ahead = max(self.t0 - now, 0.0) + float(self.scenario["capture.horizon"]) + \
+            self.time_policy.max_future
+        if not self._stamp_ok(CAPTURE_PREDICTION, t_f, max_future=ahead):
+            return
         if not quaternion_norm_ok(msg.pose.pose.orientation):
             self.diag.publish(diagnostics.ERROR, "capture prediction: grasp orientation is not a "
                               "unit quaternion; ignored")
@@ -190,6 +211,13 @@ class Planner(Node):
             self._pending = pred
             if self._job is None or self._job.done():
                 self._job = self._pool.submit(self._solve_loop)
+
+    def _stamp_ok(self, topic: str, stamp: float, **bounds: float) -> bool:
+        """The time policy on one input (ERROR naming the topic when rejected)."""
+        check = self.time_policy.check(msg_topic(topic), stamp, self._now(), **bounds)
+        if not check.ok:
+            report_stamp(self.diag, check)
+        return check.ok
 
     def _moved(self, a: _Prediction, b: _Prediction) -> bool:
         assert self.scenario is not None

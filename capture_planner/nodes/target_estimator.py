@@ -37,6 +37,7 @@ from capture_planner.nodes.common import (
     DiagnosticsPublisher,
     create_topic_publisher,
     load_node_scenario,
+    node_time_policy,
     scenario_value,
     spin_node,
 )
@@ -59,6 +60,7 @@ class TargetEstimator(Node):
         self.diag = DiagnosticsPublisher(self, NODE_NAME)
         self.scenario = load_node_scenario(self, self.diag)
         self.stale_timeout = float(scenario_value(self.scenario, "estimator.stale_timeout"))
+        self.time_policy = node_time_policy(self.scenario)
         rate = float(scenario_value(self.scenario, "estimator.publish_rate"))
         self.publish_period = 1.0 / rate if rate > 0 else 0.0
         self._last_state_stamp: float | None = None
@@ -104,11 +106,13 @@ class TargetEstimator(Node):
                          f"is not '{WORLD}'", force=True, status="wrong_frame")
             return
         m = pose_with_covariance_from_msg(msg)
-        now = self._now()
-        if now > 0.0 and m.stamp < now - self.stale_timeout:
-            self._report(diagnostics.ERROR, f"bad input: stale measurement (stamp {m.stamp:.3f} s, "
-                         f"clock {now:.3f} s, timeout {self.stale_timeout:g} s)", force=True,
-                         status="stale")
+        stamp_check = self.time_policy.check(TOPICS[TARGET_MEASUREMENT].name, m.stamp, self._now(),
+                                             max_age=self.stale_timeout)
+        if not stamp_check.ok:  # before the filter: a future stamp never becomes its "latest"
+            self._report(diagnostics.ERROR, f"bad input: {stamp_check.verdict.value}: "
+                         f"{stamp_check.reason}", force=True,
+                         status=stamp_check.verdict.value,
+                         stamp_verdict=stamp_check.verdict.value, topic=stamp_check.topic)
             return
         res = self.filter.update(m.stamp, m.position, m.quaternion, m.covariance)
         self.last_result = res
