@@ -8,6 +8,11 @@ STAMP := $(VENV)/.installed
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export ROS_DOMAIN_ID ?= 57
 export RMW_IMPLEMENTATION := rmw_fastrtps_cpp
+# ... on loopback only: UDPv4 on 127.0.0.1 plus shared memory (Fast DDS 2.x and 3 read one each).
+# The suite and the tests then use the SYSTEM_DEFAULT discovery range (the profile's 127.0.0.1
+# discovery; LOCALHOST would make rmw add a UDPv4 transport on every interface).
+export FASTRTPS_DEFAULT_PROFILES_FILE ?= $(CURDIR)/config/fastdds_localhost.xml
+export FASTDDS_DEFAULT_PROFILES_FILE ?= $(CURDIR)/config/fastdds_localhost.xml
 export MPLBACKEND := Agg
 # Small matrices everywhere: one BLAS thread per process (the suite runs several processes).
 export OPENBLAS_NUM_THREADS := 1

@@ -53,8 +53,13 @@ class SuiteResult:
 
 
 def _setup_environment(domain_id: int) -> None:
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    os.environ.pop("ROS_LOCALHOST_ONLY", None)
+    from capture_planner.dds_profile import configure_dds_environment
+
+    # DDS on loopback only: the shipped Fast DDS profile, unless a profile was chosen already
+    # (then at least the LOCALHOST discovery range).
+    if configure_dds_environment() is None:
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        os.environ.pop("ROS_LOCALHOST_ONLY", None)
     os.environ["ROS_DOMAIN_ID"] = str(domain_id)
     # Small matrices everywhere: one BLAS thread per process (planning and node processes inherit
     # this; threads of a multi-threaded BLAS only contend on 2 cores).
