@@ -32,15 +32,17 @@ import pytest
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.pop("ROS_LOCALHOST_ONLY", None)
-# ... and on loopback only: the shipped Fast DDS profile (UDPv4 on 127.0.0.1 + shared memory).
-from capture_planner.dds_profile import configure_dds_environment  # noqa: E402
-
-configure_dds_environment()
 
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import Executor, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
+
+from capture_planner.dds_profile import configure_dds_environment
+
+# ... and on loopback only: the shipped Fast DDS profile (UDPv4 on 127.0.0.1 + shared memory), set
+# before the first context of the test process creates a DDS participant.
+configure_dds_environment()
 
 
 class _Closable(Protocol):

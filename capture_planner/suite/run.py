@@ -56,9 +56,9 @@ def _setup_environment(domain_id: int) -> None:
     from capture_planner.dds_profile import configure_dds_environment
 
     # DDS on loopback only: the shipped Fast DDS profile, unless a profile was chosen already
-    # (then at least the LOCALHOST discovery range).
+    # (then the caller's discovery range, LOCALHOST when unset).
     if configure_dds_environment() is None:
-        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         os.environ.pop("ROS_LOCALHOST_ONLY", None)
     os.environ["ROS_DOMAIN_ID"] = str(domain_id)
     # Small matrices everywhere: one BLAS thread per process (planning and node processes inherit
