@@ -11,7 +11,6 @@ the fallback.
 
 from __future__ import annotations
 
-import atexit
 import math
 import time
 from dataclasses import dataclass
@@ -106,83 +105,10 @@ class CapturePlanner:
                           t_start=t_start)
 
 
-def _serve(scenario: Scenario, conn: Any) -> None:
-    """Body of the planning process: build once, then answer PlanRequests until None."""
-    import signal
+def __getattr__(name: str) -> Any:
+    """``PlannerProcess`` moved to ``planning_process`` (supervised); the old import still works."""
+    if name == "PlannerProcess":
+        from .planning_process import PlannerProcess
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent owns Ctrl-C and stops us
-    try:
-        planner = CapturePlanner(scenario)
-        conn.send(("ready", None))
-    except Exception as exc:
-        conn.send(("error", f"{type(exc).__name__}: {exc}"))
-        return
-    try:
-        while True:
-            request = conn.recv()
-            if request is None:
-                break
-            try:
-                plan = planner.plan(request)
-                plan.extra = {}  # solver internals stay here
-                conn.send(("plan", plan))
-            except Exception as exc:
-                conn.send(("error", f"{type(exc).__name__}: {exc}"))
-    except (EOFError, KeyboardInterrupt):
-        pass
-    finally:
-        planner.close()
-
-
-class PlannerProcess:
-    """A ``CapturePlanner`` in a process of its own (spawned, so it forks its sample workers from
-    a single-threaded parent): planning then neither competes for the GIL of a ROS node nor forks
-    a process that runs DDS threads.  ``plan`` blocks the calling thread (not the GIL) until the
-    answer comes back."""
-
-    def __init__(self, scenario: Scenario, start_timeout: float = 120.0) -> None:
-        import multiprocessing as mp
-
-        ctx = mp.get_context("spawn")
-        self._conn, child = ctx.Pipe()
-        # Not a daemon: it forks its own sample workers.  close() (or atexit) stops it.
-        self._proc = ctx.Process(target=_serve, args=(scenario, child), name="capture-planner")
-        self._proc.start()
-        child.close()
-        atexit.register(self.close)
-        if not self._conn.poll(start_timeout):
-            self.close()
-            raise RuntimeError(f"planning process did not start within {start_timeout:.0f} s")
-        try:
-            kind, payload = self._conn.recv()
-        except EOFError:
-            kind, payload = "error", f"exited with code {self._proc.exitcode}"
-        if kind != "ready":
-            self.close()
-            raise RuntimeError(f"planning process failed to start: {payload}")
-
-    def plan(self, request: PlanRequest, timeout: float = 600.0) -> Plan:
-        if not self._proc.is_alive():
-            raise RuntimeError("planning process is not running")
-        self._conn.send(request)
-        if not self._conn.poll(timeout):
-            raise TimeoutError(f"no plan within {timeout:.0f} s")
-        try:
-            kind, payload = self._conn.recv()
-        except EOFError:
-            raise RuntimeError(f"planning process exited (code {self._proc.exitcode})") from None
-        if kind != "plan":
-            raise RuntimeError(f"planning failed: {payload}")
-        return payload
-
-    def close(self) -> None:
-        if not self._proc.is_alive():
-            return
-        try:
-            self._conn.send(None)
-        except (OSError, ValueError):
-            pass
-        self._proc.join(timeout=5.0)
-        if self._proc.is_alive():
-            self._proc.terminate()
-            self._proc.join(timeout=5.0)
+        return PlannerProcess
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -256,6 +256,9 @@ _WORKER: dict[str, Any] = {}
 
 
 def _worker_init() -> None:
+    from .lifeline import die_with_parent
+
+    die_with_parent()  # no orphan when the planning process is killed
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and terminates us
 
 

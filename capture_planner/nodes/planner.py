@@ -5,8 +5,9 @@ Inputs: ``/capture/prediction`` (header.stamp = t_f, pose = grasp point), ``/joi
 (``header.stamp`` = start time t0; points with time_from_start, positions, velocities,
 accelerations and efforts = the planned torques tau*).
 
-The solve runs in a planning process of its own (``core.planning.PlannerProcess``: the OCP and
-its sample workers are built once, at start-up), driven from a worker thread, so the node stays
+The solve runs in a planning process of its own (``core.planning_process.PlannerProcess``: the
+OCP and its sample workers are built once, at start-up; a process that dies is restarted and the
+request re-planned, or answered with a hold), driven from a worker thread, so the node stays
 responsive and planning does not compete with the node's threads for the GIL.  Latency is accounted for: the
 plan starts at ``max(t0, now + latency)`` in sim time, where t0 = ``sim.observation_time`` is the
 paper's t0 and the latency allowance is the larger of ``planner.start_delay`` and 1.5x the last
@@ -45,7 +46,13 @@ from capture_msgs_py.frames import GRASP_POINT, WORLD
 from capture_msgs_py.topics import BASE_ODOM, CAPTURE_PREDICTION, JOINT_STATES, PLANNER_TRAJECTORY
 from capture_planner.core.dynamics import dynamics_from_scenario
 from capture_planner.core.plan import Plan
-from capture_planner.core.planning import PlannerProcess, PlanRequest
+from capture_planner.core.planning import PlanRequest
+from capture_planner.core.planning_process import (
+    PlannerProcess,
+    PlannerProcessStatus,
+    PlannerUnavailable,
+    PlanningError,
+)
 from capture_planner.nodes.common import (
     DiagnosticsPublisher,
     create_topic_publisher,
@@ -108,12 +115,29 @@ class Planner(Node):
     def _build(self) -> None:
         assert self.scenario is not None
         t = time.perf_counter()
-        self.planner = PlannerProcess(self.scenario)
+        self.planner = PlannerProcess(self.scenario, on_status=self._on_planner_status)
         self.diag.publish(diagnostics.OK, "ready, waiting for a capture prediction",
                           build_time_s=time.perf_counter() - t)
 
+    def _on_planner_status(self, status: PlannerProcessStatus, detail: str) -> None:
+        """The supervised planning process changed state: say so on /diagnostics."""
+        restarts = self.planner.restarts if self.planner is not None else 0
+        if status is PlannerProcessStatus.RESTARTING:
+            self.get_logger().warning(f"planning process: {detail}")
+            self.diag.publish(diagnostics.WARN, f"planning process restarting: {detail}",
+                              planner_process=status.value, restarts=restarts)
+        elif status is PlannerProcessStatus.FAILED:
+            self.get_logger().error(f"planning process: {detail}")
+            self.diag.publish(diagnostics.ERROR, f"planning process failed: {detail}",
+                              planner_process=status.value, restarts=restarts)
+        elif status is PlannerProcessStatus.READY and self.planner is not None:
+            self.diag.publish(diagnostics.OK, "planning process restarted: re-planning the "
+                              "request in flight", planner_process=status.value,
+                              restarts=restarts + 1)
+
     def close(self) -> None:
         if self.planner is not None:
+            self.planner.on_status = None
             self.planner.close()
         self._pool.shutdown(wait=False, cancel_futures=True)
 
@@ -276,8 +300,11 @@ class Planner(Node):
                                   grasp_velocity=pred.grasp_velocity)
             wall = time.perf_counter()
             try:
-                result = self.planner.plan(request)
-            except (RuntimeError, TimeoutError) as exc:
+                result = self.planner.plan(request)  # a dead process is restarted, re-planned
+            except PlannerUnavailable as exc:  # no planning process: hold, and say so
+                self._fail(str(exc), theta0, planner_process=self.planner.status.value)
+                return
+            except (PlanningError, TimeoutError) as exc:
                 self._fail(str(exc), theta0)
                 return
             wall = time.perf_counter() - wall

@@ -1,0 +1,226 @@
+"""The planning process, supervised: a ``CapturePlanner`` in a process of its own that is
+restarted when it dies.
+
+``PlannerProcess(scenario).plan(request)`` answers like ``CapturePlanner.plan``.  The planner is
+spawned (so it forks its sample workers from a single-threaded parent), builds the OCP once and
+then answers requests over a pipe: planning neither competes for the GIL of a ROS node nor forks
+a process that runs DDS threads.
+
+Supervision: when the process dies (killed, crashed), the request in flight is not lost: the
+process is restarted, at most ``max_restarts`` times in a row, waiting ``backoff_s``, doubled per
+attempt, and the request is planned again; ``status`` (a ``PlannerProcessStatus``) and
+``restarts`` say what happened.  When no restart works, ``plan`` raises ``PlannerUnavailable``
+(the node answers with a hold).  A pipe to a dead process never surfaces as a raw
+``BrokenPipeError``.  The process and its sample workers die with their parent (``lifeline``).
+"""
+
+from __future__ import annotations
+
+import atexit
+import os
+import threading
+import time
+from collections.abc import Callable
+from enum import StrEnum
+from typing import Any
+
+from .config import Scenario
+from .plan import Plan
+from .planning import CapturePlanner, PlanRequest
+
+
+class PlannerProcessStatus(StrEnum):
+    """State of the supervised planning process."""
+
+    STARTING = "starting"
+    READY = "ready"
+    RESTARTING = "restarting"  # died; being restarted (the request in flight is re-planned)
+    FAILED = "failed"          # died and could not be restarted within the retry budget
+    CLOSED = "closed"
+
+
+class PlannerUnavailable(RuntimeError):
+    """The planning process is not running and could not be (re)started."""
+
+
+class PlanningError(RuntimeError):
+    """The planning process answered a request with an error (it keeps running)."""
+
+
+def _serve(scenario: Scenario, conn: Any, parent_pid: int) -> None:
+    """Body of the planning process: build once, then answer PlanRequests until None."""
+    import signal
+
+    from .lifeline import die_with_parent
+
+    die_with_parent(parent_pid)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent owns Ctrl-C and stops us
+    try:
+        planner = CapturePlanner(scenario)
+        conn.send(("ready", None))
+    except Exception as exc:
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+        return
+    try:
+        while True:
+            request = conn.recv()
+            if request is None:
+                break
+            try:
+                plan = planner.plan(request)
+                plan.extra = {}  # solver internals stay here
+                conn.send(("plan", plan))
+            except Exception as exc:
+                conn.send(("error", f"{type(exc).__name__}: {exc}"))
+    except (EOFError, OSError, KeyboardInterrupt):  # the parent went away: end quietly
+        pass
+    finally:
+        planner.close()
+
+
+class PlannerProcess:
+    """A supervised ``CapturePlanner`` process (see module docstring).  ``plan`` blocks the calling
+    thread (not the GIL) until the answer comes back; call it from one thread at a time.
+    ``on_status(status, detail)`` is called on every status change (diagnostics)."""
+
+    def __init__(self, scenario: Scenario, start_timeout: float = 120.0, max_restarts: int = 3,
+                 backoff_s: float = 0.5,
+                 on_status: Callable[[PlannerProcessStatus, str], None] | None = None) -> None:
+        import multiprocessing as mp
+
+        self.scenario = scenario
+        self.start_timeout = float(start_timeout)
+        self.max_restarts = int(max_restarts)
+        self.backoff_s = float(backoff_s)
+        self.on_status = on_status
+        self.restarts = 0
+        self.status = PlannerProcessStatus.STARTING
+        self.detail = ""
+        self._ctx = mp.get_context("spawn")
+        self._lock = threading.Lock()
+        self._proc: Any = None
+        self._conn: Any = None
+        atexit.register(self.close)
+        self._start()  # the first start raises PlannerUnavailable (no retries: a config error)
+
+    # ------------------------------------------------------------------ process management
+    def _set(self, status: PlannerProcessStatus, detail: str = "") -> None:
+        self.status, self.detail = status, detail
+        if self.on_status is not None:
+            try:
+                self.on_status(status, detail)
+            except Exception:
+                pass
+
+    @property
+    def pid(self) -> int | None:
+        """Pid of the planning process (None when not running)."""
+        return self._proc.pid if self._proc is not None and self._proc.is_alive() else None
+
+    def _start(self) -> None:
+        conn, child = self._ctx.Pipe()
+        # Not a daemon: it forks its own sample workers.  close() (or atexit) stops it.
+        proc = self._ctx.Process(target=_serve, args=(self.scenario, child, os.getpid()),
+                                 name="capture-planner")
+        proc.start()
+        child.close()
+        self._proc, self._conn = proc, conn
+        if not conn.poll(self.start_timeout):
+            self._kill()
+            raise PlannerUnavailable(f"planning process did not start within "
+                                     f"{self.start_timeout:.0f} s")
+        try:
+            kind, payload = conn.recv()
+        except (EOFError, OSError):
+            kind, payload = "error", f"exited with code {proc.exitcode}"
+        if kind != "ready":
+            self._kill()
+            raise PlannerUnavailable(f"planning process failed to start: {payload}")
+        self._set(PlannerProcessStatus.READY, f"pid {proc.pid}")
+
+    def _kill(self) -> None:
+        proc, conn = self._proc, self._conn
+        if conn is not None:
+            conn.close()
+        if proc is not None:
+            if proc.is_alive():
+                proc.kill()
+            proc.join(timeout=5.0)
+        self._proc = self._conn = None
+
+    def _restart(self, why: str) -> None:
+        """Replace a dead process (bounded retries, exponential back-off); PlannerUnavailable
+        when the budget is spent."""
+        self._kill()
+        last = why
+        for attempt in range(self.max_restarts):
+            self._set(PlannerProcessStatus.RESTARTING, f"{why}; restart {attempt + 1} of "
+                      f"{self.max_restarts}")
+            time.sleep(self.backoff_s * 2 ** attempt)
+            try:
+                self._start()
+                self.restarts += 1
+                return
+            except PlannerUnavailable as exc:
+                last = str(exc)
+        self._set(PlannerProcessStatus.FAILED, f"{why}; {self.max_restarts} restarts failed "
+                  f"({last})")
+        raise PlannerUnavailable(self.detail)
+
+    # ------------------------------------------------------------------ requests
+    def plan(self, request: PlanRequest, timeout: float = 600.0) -> Plan:
+        """Plan one request; a dead process is restarted and the request planned again.
+        Raises ``PlannerUnavailable`` (no process), ``PlanningError`` (an error answer) or
+        ``TimeoutError``."""
+        with self._lock:
+            if self.status in (PlannerProcessStatus.CLOSED, PlannerProcessStatus.FAILED):
+                raise PlannerUnavailable(f"planning process {self.status}: {self.detail}")
+            for _ in range(self.max_restarts + 1):
+                died = self._exchange(request, timeout)
+                if isinstance(died, str):
+                    self._restart(died)  # raises when the retry budget is spent
+                    continue
+                return died
+            raise PlannerUnavailable("planning process keeps dying")
+
+    def _exchange(self, request: PlanRequest, timeout: float) -> Plan | str:
+        """One request/answer; a string says how the process died."""
+        proc, conn = self._proc, self._conn
+        if proc is None or conn is None or not proc.is_alive():
+            return "planning process is not running"
+        try:
+            conn.send(request)
+            if not conn.poll(timeout):
+                raise TimeoutError(f"no plan within {timeout:.0f} s")
+            kind, payload = conn.recv()
+        except (EOFError, OSError):  # BrokenPipeError, ConnectionResetError: it died
+            proc.join(timeout=2.0)
+            return f"planning process died (exit code {proc.exitcode})"
+        if kind != "plan":
+            raise PlanningError(f"planning failed: {payload}")
+        return payload
+
+    def close(self) -> None:
+        """Stop the process (bounded)."""
+        proc, conn = self._proc, self._conn
+        self._set(PlannerProcessStatus.CLOSED)
+        if proc is None:
+            return
+        if proc.is_alive() and conn is not None:
+            try:
+                conn.send(None)
+            except (OSError, ValueError):
+                pass
+            proc.join(timeout=5.0)
+        if proc.is_alive():
+            proc.terminate()
+            proc.join(timeout=5.0)
+        if proc.is_alive():
+            proc.kill()
+            proc.join(timeout=5.0)
+        if conn is not None:
+            conn.close()
+        self._proc = self._conn = None
+
+
+__all__ = ["PlannerProcess", "PlannerProcessStatus", "PlannerUnavailable", "PlanningError"]
