@@ -169,6 +169,7 @@ def run_suite(config: str | Path = DEFAULT_CONFIG, bag: str | Path | None = None
     from rclpy.signals import SignalHandlerOptions
 
     from capture_planner.core.config import load_scenario
+    from capture_planner.core.lifeline import preexec_die_with_parent
     from capture_planner.core.preflight import check_scenario
     from capture_planner.nodes.recorder import Recorder
 
@@ -194,9 +195,12 @@ def run_suite(config: str | Path = DEFAULT_CONFIG, bag: str | Path | None = None
             for name, module in NODE_MODULES.items():
                 args = [sys.executable, "-m", module, *cli, "-p", "autostart:=false"] \
                     if name == "dynamics_sim" else [sys.executable, "-m", module, *cli]
+                # preexec: the node process (and so its planning process) dies with the suite,
+                # even when the suite is SIGKILLed.
                 children.append(subprocess.Popen(args, env=dict(os.environ),
                                                  stdout=None if not quiet else subprocess.DEVNULL,
-                                                 stderr=None if not quiet else subprocess.DEVNULL))
+                                                 stderr=None if not quiet else subprocess.DEVNULL,
+                                                 preexec_fn=preexec_die_with_parent))
             sim = None
         else:
             from capture_planner.nodes.capture_time import CaptureTime
