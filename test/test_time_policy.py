@@ -58,6 +58,11 @@ def test_trajectory_start_bound() -> None:
     assert c.verdict is StampVerdict.FUTURE and "time.max_trajectory_lead" in c.reason
     assert POLICY.check_trajectory_start("/planner/trajectory", -5.0, 10.0).verdict is \
         StampVerdict.INVALID
+    # a plan made during the observation starts at t0 = 40 s: allowed, bounded after t0
+    assert POLICY.check_trajectory_start("/planner/trajectory", 40.0, 10.0, earliest_start=40.0).ok
+    assert not POLICY.check_trajectory_start("/planner/trajectory", 40.0, 10.0).ok
+    assert not POLICY.check_trajectory_start("/planner/trajectory", 50.5, 10.0,
+                                             earliest_start=40.0).ok
 
 
 def test_from_scenario_reads_the_schema_keys(tmp_path) -> None:

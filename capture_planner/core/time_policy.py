@@ -87,15 +87,18 @@ class TimePolicy:
                               f"node clock {now:.3f} s (limit {age:g} s)")
         return StampCheck(StampVerdict.OK, topic, stamp, now)
 
-    def check_trajectory_start(self, topic: str, start: float, now: float) -> StampCheck:
-        """A trajectory must start within ``max_trajectory_lead`` of the clock (and not be older
-        than ``max_age``)."""
-        c = self.check(topic, start, now, max_future=self.max_trajectory_lead)
+    def check_trajectory_start(self, topic: str, start: float, now: float,
+                               earliest_start: float = 0.0) -> StampCheck:
+        """A trajectory must start within ``max_trajectory_lead`` of ``max(now, earliest_start)``
+        (a capture plan made during the observation starts at t0; ``earliest_start`` = t0) and
+        not be older than ``max_age``."""
+        lead = max(earliest_start - now, 0.0) + self.max_trajectory_lead
+        c = self.check(topic, start, now, max_future=lead)
         if c.verdict is StampVerdict.FUTURE:
             return StampCheck(StampVerdict.FUTURE, topic, start, now,
                               f"{topic}: trajectory starts at {start:.3f} s, {start - now:.3f} s "
-                              f"after the node clock {now:.3f} s (limit {self.max_trajectory_lead:g}"
-                              " s, time.max_trajectory_lead)")
+                              f"after the node clock {now:.3f} s (limit {lead:g} s: "
+                              "time.max_trajectory_lead after max(clock, t0))")
         return c
 
 

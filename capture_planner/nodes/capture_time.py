@@ -167,8 +167,8 @@ class CaptureTime(Node):
     def _stamp_ok(self, topic: str, stamp: Any, trajectory: bool = False) -> bool:
         """The time policy on one input (ERROR naming the topic when rejected)."""
         name, t, now = TOPICS[topic].name, time_to_seconds(stamp), self._now()
-        check = self.time_policy.check_trajectory_start(name, t, now) if trajectory else \
-            self.time_policy.check(name, t, now)
+        check = self.time_policy.check_trajectory_start(name, t, now, self.t0_abs) \
+            if trajectory else self.time_policy.check(name, t, now)
         if not check.ok:
             self._status(diagnostics.ERROR, f"bad input: {check.reason}",
                          stamp_verdict=check.verdict.value, topic=check.topic)

@@ -106,6 +106,7 @@ class DynamicsSim(Node):
     def _on_trajectory(self, msg: JointTrajectory) -> None:
         world = self.world
         assert world is not None
+        verdict = ""  # the time policy's verdict when it rejects the start (a typed value)
         try:
             data = trajectory_from_msg(msg)
             if list(data.joint_names) != list(self.joint_names):
@@ -117,9 +118,10 @@ class DynamicsSim(Node):
                                          positions=data.positions, velocities=data.velocities,
                                          efforts=data.efforts, accelerations=data.accelerations)
             with self._lock:
-                check = self.time_policy.check_trajectory_start(msg_topic(PLANNER_TRAJECTORY),
-                                                                cmd.start, world.t)
+                check = self.time_policy.check_trajectory_start(
+                    msg_topic(PLANNER_TRAJECTORY), cmd.start, world.t, earliest_start=world.t0)
                 if not check.ok and check.verdict is not StampVerdict.STALE:
+                    verdict = check.verdict.value
                     raise TrajectoryError(check.reason)  # a stale start is "already past" below
                 if len(cmd.times) > 1 and cmd.start < world.t - 1e-9:
                     raise TrajectoryError(f"trajectory starts at {cmd.start:.3f} s, already past "
@@ -132,7 +134,7 @@ class DynamicsSim(Node):
             self.trajectories_rejected += 1
             self.get_logger().warning(f"trajectory rejected: {exc}")
             self.diag.publish(diagnostics.ERROR, f"trajectory rejected: {exc}",
-                              rejected=self.trajectories_rejected)
+                              rejected=self.trajectories_rejected, stamp_verdict=verdict)
 
     # -- stepping thread ----------------------------------------------------------------------------
     def start(self) -> None:
