@@ -170,3 +170,11 @@ def test_suite_stops_at_once_when_a_node_cannot_start(tmp_path: Path) -> None:
     assert result.start_failed in READY_NODES, result.error
     assert not result.captured
     assert result.wall_time < 30.0, result.wall_time  # well inside the 60 s discovery timeout
+
+
+def test_node_process_bad_parameter_override_is_one_line() -> None:
+    """A bad value given on the command line (not in the file) is caught by the node's own
+    validation: one line, exit 2."""
+    _one_line_exit_2([sys.executable, "-m", "capture_planner.nodes.target_estimator",
+                      "--ros-args", "--params-file", str(CONFIG), "-p", f"config_file:={CONFIG}",
+                      "-p", "target.mass:=-1.0"])

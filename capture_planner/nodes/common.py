@@ -159,10 +159,15 @@ def load_node_scenario(node: Node, diag: DiagnosticsPublisher | None = None) -> 
         return scenario_from_parameters(node)
     except ConfigError as exc:
         node.__dict__["config_error"] = str(exc)  # spin_node exits 2 with it
-        node.get_logger().error(f"bad parameters: {exc}")
+        if not _PROCESS_EXITS_ON_CONFIG_ERROR:  # else spin_node prints the one line
+            node.get_logger().error(f"bad parameters: {exc}")
         if diag is not None:
             diag.publish(diagnostics.ERROR, f"bad parameters: {exc}")
         return None
+
+
+_PROCESS_EXITS_ON_CONFIG_ERROR = False
+"""Set by ``spin_node``: a node process prints its configuration error once and exits 2."""
 
 
 def scenario_value(scenario: Scenario | None, key: str) -> Any:
@@ -210,6 +215,8 @@ def spin_node(make_node: Callable[[], Node], args: list[str] | None = None) -> N
     from capture_planner.core.config import load_scenario
     from capture_planner.core.preflight import check_scenario
 
+    global _PROCESS_EXITS_ON_CONFIG_ERROR
+    _PROCESS_EXITS_ON_CONFIG_ERROR = True
     for path in params_files(list(sys.argv if args is None else args)):
         try:
             check_scenario(load_scenario(path))
