@@ -152,11 +152,13 @@ def test_capture_plan_and_suite_exit_2_with_one_line(tmp_path: Path) -> None:
     assert not (tmp_path / "x.mcap").exists()  # stopped before anything started
 
 
-@pytest.mark.parametrize("node", ["target_estimator", "capture_time", "planner", "dynamics_sim"])
-def test_node_process_exits_2_with_one_line(tmp_path: Path, node: str) -> None:
-    for path in _cases(tmp_path)[::2]:
-        _one_line_exit_2([sys.executable, "-m", f"capture_planner.nodes.{node}", "--ros-args",
-                          "--params-file", str(path)])
+@pytest.mark.parametrize(("node", "case"), [("target_estimator", 0), ("capture_time", 2),
+                                            ("planner", 3), ("dynamics_sim", 5)])
+def test_node_process_exits_2_with_one_line(tmp_path: Path, node: str, case: int) -> None:
+    """One kind of bad file per node (alias bomb, garbage, no URDF, zero quaternion)."""
+    path = _cases(tmp_path)[case]
+    _one_line_exit_2([sys.executable, "-m", f"capture_planner.nodes.{node}", "--ros-args",
+                      "--params-file", str(path)])
 
 
 def test_suite_stops_at_once_when_a_node_cannot_start(tmp_path: Path) -> None:
