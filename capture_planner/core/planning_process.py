@@ -6,12 +6,13 @@ spawned (so it forks its sample workers from a single-threaded parent), builds t
 then answers requests over a pipe: planning neither competes for the GIL of a ROS node nor forks
 a process that runs DDS threads.
 
-Supervision: when the process dies (killed, crashed), the request in flight is not lost: the
-process is restarted, at most ``max_restarts`` times in a row, waiting ``backoff_s``, doubled per
-attempt, and the request is planned again; ``status`` (a ``PlannerProcessStatus``) and
-``restarts`` say what happened.  When no restart works, ``plan`` raises ``PlannerUnavailable``
-(the node answers with a hold).  A pipe to a dead process never surfaces as a raw
-``BrokenPipeError``.  The process and its sample workers die with their parent (``lifeline``).
+Supervision: a watcher thread notices the death of the process (killed, crashed) at once and
+starts a replacement, so an idle planner is ready again as soon as it can be; a request in flight
+is not lost: the process is restarted (if the watcher has not yet), at most ``max_restarts``
+times in a row, waiting ``backoff_s``, doubled per attempt, and the request is planned again;
+``status`` (a ``PlannerProcessStatus``) and ``restarts`` say what happened.  When no restart
+works, ``plan`` raises ``PlannerUnavailable`` (the node answers with a hold).  A pipe to a dead
+process never surfaces as a raw ``BrokenPipeError``.  The process and its sample workers die with their parent (``lifeline``).
 """
 
 from __future__ import annotations
@@ -100,8 +101,35 @@ class PlannerProcess:
         self._lock = threading.Lock()
         self._proc: Any = None
         self._conn: Any = None
+        self._closing = threading.Event()
         atexit.register(self.close)
         self._start()  # the first start raises PlannerUnavailable (no retries: a config error)
+        # Long-lived (the parent-death signal of a child follows the thread that started it).
+        self._watcher = threading.Thread(target=self._watch, name="planner-watcher", daemon=True)
+        self._watcher.start()
+
+    def _watch(self) -> None:
+        """Restart a process that died while idle (a request in flight restarts it itself)."""
+        from multiprocessing.connection import wait
+
+        while not self._closing.is_set():
+            proc = self._proc
+            if proc is None or self.status is not PlannerProcessStatus.READY:
+                self._closing.wait(0.2)
+                continue
+            wait([proc.sentinel], timeout=0.5)
+            if self._closing.is_set() or proc.is_alive():
+                continue
+            if not self._lock.acquire(timeout=0.1):
+                continue  # a request is in flight: plan() restarts it
+            try:
+                if self._proc is proc and not self._closing.is_set():
+                    try:
+                        self._restart(f"planning process died (exit code {proc.exitcode})")
+                    except PlannerUnavailable:
+                        pass  # status FAILED; plan() raises
+            finally:
+                self._lock.release()
 
     # ------------------------------------------------------------------ process management
     def _set(self, status: PlannerProcessStatus, detail: str = "") -> None:
@@ -154,6 +182,8 @@ class PlannerProcess:
         self._kill()
         last = why
         for attempt in range(self.max_restarts):
+            if self._closing.is_set():
+                raise PlannerUnavailable("planning process closed")
             self._set(PlannerProcessStatus.RESTARTING, f"{why}; restart {attempt + 1} of "
                       f"{self.max_restarts}")
             time.sleep(self.backoff_s * 2 ** attempt)
@@ -202,6 +232,7 @@ class PlannerProcess:
 
     def close(self) -> None:
         """Stop the process (bounded)."""
+        self._closing.set()
         proc, conn = self._proc, self._conn
         self._set(PlannerProcessStatus.CLOSED)
         if proc is None:
