@@ -12,7 +12,8 @@ is not lost: the process is restarted (if the watcher has not yet), at most ``ma
 times in a row, waiting ``backoff_s``, doubled per attempt, and the request is planned again;
 ``status`` (a ``PlannerProcessStatus``) and ``restarts`` say what happened.  When no restart
 works, ``plan`` raises ``PlannerUnavailable`` (the node answers with a hold).  A pipe to a dead
-process never surfaces as a raw ``BrokenPipeError``.  The process and its sample workers die with their parent (``lifeline``).
+process never surfaces as a raw ``BrokenPipeError``.  The process and its sample workers die
+with their parent (``lifeline``).
 """
 
 from __future__ import annotations
