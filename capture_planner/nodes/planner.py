@@ -299,6 +299,7 @@ class Planner(Node):
                                   horizon=horizon, base_pose0=base,
                                   grasp_velocity=pred.grasp_velocity)
             wall = time.perf_counter()
+            restarts = self.planner.restarts
             try:
                 result = self.planner.plan(request)  # a dead process is restarted, re-planned
             except PlannerUnavailable as exc:  # no planning process: hold, and say so
@@ -313,8 +314,10 @@ class Planner(Node):
             if not result.ok:
                 self._fail(result.summary.status, theta0, solve_time_s=wall)
                 return
-            # Latency of successful plans only (a failed solve may run to its iteration limit).
-            self._latency = max(done - now, 0.0)
+            # Latency of successful plans only (a failed solve may run to its iteration limit),
+            # and not of one that waited for a restarted planning process (a one-off).
+            if self.planner.restarts == restarts:
+                self._latency = max(done - now, 0.0)
             # The plan must reach the simulator before its start: keep a quarter of the
             # allowance (at least 50 ms sim) as margin for delivery.
             if done >= start - max(0.05, 0.25 * latency):
