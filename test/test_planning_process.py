@@ -88,3 +88,38 @@ def test_old_import_path_still_works() -> None:
     from capture_planner.core import planning, planning_process
 
     assert planning.PlannerProcess is planning_process.PlannerProcess
+
+
+def test_close_stops_a_start_in_progress() -> None:
+    """Ctrl-C while the planning process is still building its OCP: close() from another thread
+    ends the start at once (the node process then exits instead of hanging in the build)."""
+    import threading
+    import time
+
+    from capture_planner.core.config import load_scenario
+    from capture_planner.core.planning_process import (
+        PlannerProcess,
+        PlannerProcessStatus,
+        PlannerUnavailable,
+    )
+
+    pp = PlannerProcess(load_scenario(CONFIG), start=False)
+    outcome: list[BaseException | None] = []
+
+    def start() -> None:
+        try:
+            pp.start()
+            outcome.append(None)
+        except PlannerUnavailable as exc:
+            outcome.append(exc)
+
+    t = threading.Thread(target=start)
+    t.start()
+    time.sleep(0.5)
+    pid = pp._proc.pid
+    pp.close()
+    t.join(timeout=20)
+    assert not t.is_alive()
+    assert isinstance(outcome[0], PlannerUnavailable)
+    assert pp.status is PlannerProcessStatus.CLOSED
+    assert not Path(f"/proc/{pid}").exists() or "Z" in Path(f"/proc/{pid}/stat").read_text()

@@ -87,7 +87,8 @@ class PlannerProcess:
 
     def __init__(self, scenario: Scenario, start_timeout: float = 120.0, max_restarts: int = 3,
                  backoff_s: float = 0.5,
-                 on_status: Callable[[PlannerProcessStatus, str], None] | None = None) -> None:
+                 on_status: Callable[[PlannerProcessStatus, str], None] | None = None,
+                 start: bool = True) -> None:
         import multiprocessing as mp
 
         self.scenario = scenario
@@ -103,9 +104,16 @@ class PlannerProcess:
         self._proc: Any = None
         self._conn: Any = None
         self._closing = threading.Event()
+        self._watcher: threading.Thread | None = None
         atexit.register(self.close)
-        self._start()  # the first start raises PlannerUnavailable (no retries: a config error)
-        # Long-lived (the parent-death signal of a child follows the thread that started it).
+        if start:
+            self.start()
+
+    def start(self) -> None:
+        """Start the process and wait until it is ready (``close()`` from another thread stops
+        the wait); PlannerUnavailable if it cannot start (no retries: a configuration error).
+        Call from a long-lived thread (the parent-death signal follows the starting thread)."""
+        self._start()
         self._watcher = threading.Thread(target=self._watch, name="planner-watcher", daemon=True)
         self._watcher.start()
 
@@ -154,10 +162,18 @@ class PlannerProcess:
         proc.start()
         child.close()
         self._proc, self._conn = proc, conn
-        if not conn.poll(self.start_timeout):
-            self._kill()
-            raise PlannerUnavailable(f"planning process did not start within "
-                                     f"{self.start_timeout:.0f} s")
+        deadline = time.monotonic() + self.start_timeout
+        while not conn.poll(0.2):  # in steps: close() may stop a start in progress
+            if self._closing.is_set() or not proc.is_alive() or time.monotonic() > deadline:
+                alive = proc.is_alive()
+                self._kill()
+                if self._closing.is_set():
+                    raise PlannerUnavailable("planning process closed while starting")
+                if not alive:
+                    raise PlannerUnavailable(f"planning process failed to start (exit code "
+                                             f"{proc.exitcode})")
+                raise PlannerUnavailable(f"planning process did not start within "
+                                         f"{self.start_timeout:.0f} s")
         try:
             kind, payload = conn.recv()
         except (EOFError, OSError):
@@ -235,9 +251,12 @@ class PlannerProcess:
         """Stop the process (bounded)."""
         self._closing.set()
         proc, conn = self._proc, self._conn
+        starting = self.status is PlannerProcessStatus.STARTING
         self._set(PlannerProcessStatus.CLOSED)
         if proc is None:
             return
+        if starting and proc.is_alive():  # still building: nothing to finish gracefully
+            proc.kill()
         if proc.is_alive() and conn is not None:
             try:
                 conn.send(None)

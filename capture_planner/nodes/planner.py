@@ -96,6 +96,7 @@ class Planner(Node):
         self._committed_start: float | None = None
         self._latency = 0.0
         self.planner: PlannerProcess | None = None
+        self._starting: PlannerProcess | None = None
         self.time_policy = node_time_policy(self.scenario)
         if self.scenario is None:
             return
@@ -115,7 +116,11 @@ class Planner(Node):
     def _build(self) -> None:
         assert self.scenario is not None
         t = time.perf_counter()
-        self.planner = PlannerProcess(self.scenario, on_status=self._on_planner_status)
+        # Kept apart until ready: close() can stop a start in progress (Ctrl-C during start-up).
+        self._starting = PlannerProcess(self.scenario, on_status=self._on_planner_status,
+                                        start=False)
+        self._starting.start()
+        self.planner, self._starting = self._starting, None
         self.diag.publish(diagnostics.OK, "ready, waiting for a capture prediction",
                           build_time_s=time.perf_counter() - t)
 
@@ -136,9 +141,10 @@ class Planner(Node):
                               restarts=restarts + 1)
 
     def close(self) -> None:
-        if self.planner is not None:
-            self.planner.on_status = None
-            self.planner.close()
+        for process in (self.planner, self._starting):
+            if process is not None:
+                process.on_status = None
+                process.close()
         self._pool.shutdown(wait=False, cancel_futures=True)
 
     # -- inputs ---------------------------------------------------------------------------------
