@@ -123,3 +123,26 @@ def test_close_stops_a_start_in_progress() -> None:
     assert isinstance(outcome[0], PlannerUnavailable)
     assert pp.status is PlannerProcessStatus.CLOSED
     assert not Path(f"/proc/{pid}").exists() or "Z" in Path(f"/proc/{pid}/stat").read_text()
+
+
+def test_killed_while_building_is_restarted() -> None:
+    """SIGKILL of the planning process while it still builds its OCP: start() retries (a signal
+    is not a configuration error) and the planner becomes ready."""
+    import signal
+    import threading
+    import time
+
+    from capture_planner.core.config import load_scenario
+    from capture_planner.core.planning_process import PlannerProcess, PlannerProcessStatus
+
+    scenario = load_scenario(CONFIG).with_overrides(**{"planner.samples": 0})
+    pp = PlannerProcess(scenario, start=False, backoff_s=0.1)
+    t = threading.Thread(target=pp.start)
+    t.start()
+    try:
+        time.sleep(1.0)
+        os.kill(pp._proc.pid, signal.SIGKILL)
+        t.join(timeout=120)
+        assert pp.status is PlannerProcessStatus.READY and pp.restarts == 1
+    finally:
+        pp.close()

@@ -104,6 +104,7 @@ class PlannerProcess:
         self._proc: Any = None
         self._conn: Any = None
         self._closing = threading.Event()
+        self._killed = False  # the last start ended by a signal (not by an error of its own)
         self._watcher: threading.Thread | None = None
         atexit.register(self.close)
         if start:
@@ -113,7 +114,12 @@ class PlannerProcess:
         """Start the process and wait until it is ready (``close()`` from another thread stops
         the wait); PlannerUnavailable if it cannot start (no retries: a configuration error).
         Call from a long-lived thread (the parent-death signal follows the starting thread)."""
-        self._start()
+        try:
+            self._start()
+        except PlannerUnavailable as exc:
+            if not self._killed:  # it reported an error or timed out: not worth retrying
+                raise
+            self._restart(str(exc))  # killed while building (a signal, not the scenario): retry
         self._watcher = threading.Thread(target=self._watch, name="planner-watcher", daemon=True)
         self._watcher.start()
 
@@ -162,6 +168,7 @@ class PlannerProcess:
         proc.start()
         child.close()
         self._proc, self._conn = proc, conn
+        self._killed = False
         deadline = time.monotonic() + self.start_timeout
         while not conn.poll(0.2):  # in steps: close() may stop a start in progress
             if self._closing.is_set() or not proc.is_alive() or time.monotonic() > deadline:
@@ -170,6 +177,7 @@ class PlannerProcess:
                 if self._closing.is_set():
                     raise PlannerUnavailable("planning process closed while starting")
                 if not alive:
+                    self._killed = (proc.exitcode or 0) < 0
                     raise PlannerUnavailable(f"planning process failed to start (exit code "
                                              f"{proc.exitcode})")
                 raise PlannerUnavailable(f"planning process did not start within "
@@ -177,6 +185,8 @@ class PlannerProcess:
         try:
             kind, payload = conn.recv()
         except (EOFError, OSError):
+            proc.join(timeout=2.0)
+            self._killed = (proc.exitcode or 0) < 0
             kind, payload = "error", f"exited with code {proc.exitcode}"
         if kind != "ready":
             self._kill()
