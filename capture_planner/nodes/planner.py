@@ -136,8 +136,8 @@ class Planner(Node):
             self.diag.publish(diagnostics.ERROR, f"planning process failed: {detail}",
                               planner_process=status.value, restarts=restarts)
         elif status is PlannerProcessStatus.READY and self.planner is not None:
-            self.diag.publish(diagnostics.OK, "planning process restarted: re-planning the "
-                              "request in flight", planner_process=status.value,
+            self.diag.publish(diagnostics.OK, "planning process restarted (a request in "
+                              "flight is planned again)", planner_process=status.value,
                               restarts=restarts + 1)
 
     def close(self) -> None:
