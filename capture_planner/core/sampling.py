@@ -484,8 +484,10 @@ def stochastic_plan(ocp: CaptureOCP, nominal: OCPResult, dist: BoundaryDistribut
     solves = len(np.unique(samples.points, axis=0))
     try:
         ex = expected_trajectory(nominal.t, sols, samples.weights)
-    except RuntimeError as exc:
-        return StochasticResult("failed", str(exc), None, None, samples, sols, interrupted,
+    except RuntimeError as exc:  # nothing solved: say "interrupted" when that is why
+        status, reason = ("interrupted", f"interrupted: 0 of {len(samples.points)} samples "
+                          "solved") if interrupted else ("failed", str(exc))
+        return StochasticResult(status, reason, None, None, samples, sols, interrupted,
                                 time.perf_counter() - t0, solves)
     if interrupted:
         status, reason = "interrupted", f"interrupted: {len(sols)} of {len(samples.points)} " \
