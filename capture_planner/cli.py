@@ -52,16 +52,13 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, ValueError, OSError) as exc:
         print(f"capture-plan: error: {exc}", file=sys.stderr)
         return 2
-    if not dyn.model.planar:
-        print("capture-plan: error: only the planar root joint is supported by the planner "
-              "(scenario.root_joint: planar)", file=sys.stderr)
-        return 2
     from .core.capture import CaptureSettings, find_capture_time
     from .core.kinematics import reachable_predicate
-    from .core.ocp import CaptureOCP, OCPSettings
+    from .core.ocp import ocp_from_scenario
     from .core.plan import CaptureInfo
+    from .core.planning import check_plan_clearance, spatial_solve_kw
     from .core.sampling import build_plan
-    from .core.target import TargetProperties, TargetState
+    from .core.target import TargetProperties, TargetState, propagate
 
     samples = scenario["planner.samples"] if args.samples is None else args.samples
     sampler = scenario["planner.sampler"] if args.sampler is None else args.sampler
@@ -74,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"capture-plan: error: config key 'initial.joint_positions': expected {dyn.n} "
               f"entries, got {len(theta0)}", file=sys.stderr)
         return 2
-    pose0 = np.asarray(scenario["initial.base_pose"] or np.zeros(3), float)
+    pose0 = np.asarray(scenario["initial.base_pose"] or dyn.default_base_pose(), float)
     q0 = np.r_[pose0, theta0]
     com = np.asarray(dyn.f_com(q0)).ravel()
     t0 = time.perf_counter()
@@ -98,17 +95,28 @@ def main(argv: list[str] | None = None) -> int:
     capture = CaptureInfo(float(pred.t_f), np.asarray(pred.grasp_position, float).tolist(),
                           np.asarray(pred.grasp_velocity, float).tolist(), float(pred.cos_beta))
     t_setup = time.perf_counter()
-    ocp = CaptureOCP(dyn, OCPSettings.from_scenario(scenario))
+    try:
+        ocp = ocp_from_scenario(scenario, dyn)
+    except ValueError as exc:
+        print(f"capture-plan: error: {exc}", file=sys.stderr)
+        return 2
     ocp._solver(False)
     ocp._solver(True)
     setup_time = time.perf_counter() - t_setup
     try:
-        plan = build_plan(ocp, theta0, pred.grasp_position[:2], float(pred.t_f), capture, pose0,
+        dim = 2 if dyn.model.planar else 3
+        plan = build_plan(ocp, theta0, pred.grasp_position[:dim], float(pred.t_f), capture, pose0,
                           samples=samples, sampler=sampler, seed=seed,
                           sigma_initial=scenario["planner.sigma_initial"],
                           sigma_final=scenario["planner.sigma_final"], workers=workers,
                           progress=not args.quiet and sys.stderr.isatty(),
-                          setup_time=setup_time)
+                          setup_time=setup_time,
+                          solve_kw=spatial_solve_kw(scenario, dyn, pred.grasp_velocity,
+                                                    pred.target_orientation))
+        if plan.ok and not dyn.model.planar:
+            path = propagate(state, props, plan.t)  # plan and target clocks: t0 = 0
+            rows = np.column_stack([plan.t, path.position, path.orientation])
+            plan = check_plan_clearance(scenario, ocp, plan, rows, setup_time)
     except KeyboardInterrupt:
         print("capture-plan: interrupted", file=sys.stderr)
         return 130

@@ -7,22 +7,26 @@
       root_joint: free
       end_effector: end_effector
     initial:
-      joint_positions: [0.0, 0.6, 0.0, 1.2, 0.0, 0.6, 0.0]
+      joint_positions: [0.0, 0.9, 0.0, 1.4, 0.0, 0.6, 0.0]
       joint_velocities: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
       base_pose: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]
     target:
       mass: 300.0
       inertia: [40.0, 55.0, 70.0, 0.0, 0.0, 0.0]
       half_size: 0.5
-      position: [2.6, 0.3, 1.6]
+      position: [2.3, 0.2, 1.5]
       orientation: [0.0, 0.0, 0.0, 1.0]
       velocity: [0.0, 0.0, 0.0]
       angular_velocity: [0.05, 0.2, 0.3]
-      grasp_point: [0.0, 0.0, 0.6]
+      grasp_point: [-0.6, 0.0, 0.0]      # on the face turned to the servicer at t0
+      grasp_axis: [-1.0, 0.0, 0.0]       # the face normal (approach cone, if planner.approach_cone > 0)
     capture:
-      lead_time: 2.0
-      horizon: 60.0
+      lead_time: 4.0
+      horizon: 20.0
     planner:
+      contact_window: 2.0       # the wrist nears the box in the last 2 s of the approach to the grasp face
+      intervals: 12             # 7 joints, 6-DOF base: per-iteration cost grows with N (bench/bench_planner.py)
+      tolerance: 1.0e-6
       sigma_initial: [0.02, 0.02, 0.02]
       sigma_final: [0.02, 0.02, 0.02]
     sim:

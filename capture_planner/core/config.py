@@ -195,6 +195,9 @@ SCHEMA: tuple[Param, ...] = (
           "t0 in the target body frame [rad/s] (Eq. 7 is written in the body frame).", length=3),
     Param("target.grasp_point", "double_array", [0.5, 0.0, 0.0], "Grasp point a in the target "
           "body frame, from its centre of mass [m] (Eq. 9).", length=3),
+    Param("target.grasp_axis", "double_array", [0.0, 0.0, 1.0], "Grasp handle axis in the target "
+          "body frame (unit after normalisation); the tool axis must lie within "
+          "planner.approach_cone of it at t_f (free root only).", length=3),
     # --- capture-time search (Sec. 3) -------------------------------------------------------
     Param("capture.lead_time", "double", 1.0, "Earliest capture time after now [s].",
           check=_non_negative),
@@ -283,6 +286,21 @@ SCHEMA: tuple[Param, ...] = (
           "'reference' (the active trajectory at the new start: continuous in theta and "
           "theta_dot) or 'measured' (measured joint state plus the reference's change until the "
           "start).", check=_one_of("reference", "measured")),
+    Param("planner.terminal", "string", "rest", "Terminal condition at t_f (free root): 'rest' "
+          "(the paper's: zero joint rates) or 'match' (end-effector velocity = grasp point "
+          "velocity: an impact-free grasp).", check=_one_of("rest", "match")),
+    Param("planner.approach_cone", "double", 0.0, "Half angle of the cone about the grasp axis "
+          "(target.grasp_axis) the tool axis (z of the end-effector frame) must lie in at t_f "
+          "[rad]; 0: no approach constraint (free root only).", check=_non_negative),
+    Param("planner.clearance", "double", 0.05, "Least distance between the arm's links (spheres "
+          "along them) and the target's box over the approach [m]; a plan that comes closer is "
+          "refused with status 'collision'.", check=_non_negative),
+    Param("planner.contact_window", "double", 0.5, "Last part of the approach [s before t_f] in "
+          "which the clearance is not required (contact near the grasp point).",
+          check=_non_negative),
+    Param("planner.max_branches", "int", 4, "IK solutions of the final position a cold spatial "
+          "solve starts from (a redundant arm has a continuum; the most distinct are tried).",
+          check=_positive),
     # --- simulator ---------------------------------------------------------------------------
     Param("sim.rate", "double", 200.0, "Simulation/control rate [Hz] (sim time).", check=_positive),
     Param("sim.real_time_factor", "double", 20.0, "Sim time per wall time.", check=_positive),

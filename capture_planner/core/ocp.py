@@ -32,7 +32,8 @@ feasible sample lost to the warm-start iteration limit).
 
 The boundary data, the initial base pose and the horizon are NLP *parameters*: one solver object
 is built per (model, intervals) and reused for every boundary sample (warm started).
-The spatial (free root joint) case is refused with NotImplementedError.
+The free root joint (6-DOF base) has its own transcription: ``ocp_spatial.SpatialCaptureOCP``
+(``ocp_from_scenario`` picks the one for the scenario).  Both share ``IpoptOCP``.
 """
 
 from __future__ import annotations
@@ -75,9 +76,11 @@ class OCPSettings:
 class OCPResult:
     """One OCP solution on the knot grid t (2N+1 knots: interval ends and midpoints), s from t0.
 
-    ``q`` rows [x, y, yaw, theta...] (world, base_link origin = base COM), ``v`` rows
-    [vx, vy, wz, dtheta...], ``dv`` rows (accelerations), ``tau`` [N m] at the knots (linear in
-    between), ``tau_r`` reaction torque on the base about its COM [N m].  ``status`` is "ok" or a
+    ``q`` rows [x, y, yaw, theta...] (world, base_link origin = base COM; free root
+    [x, y, z, qx, qy, qz, qw, theta...]), ``v`` rows [vx, vy, wz, dtheta...] (free root
+    [v, w, dtheta...], world axes), ``dv`` rows (accelerations), ``tau`` [N m] at the knots
+    (linear in between), ``tau_r`` reaction torque on the base about its COM [N m] (free root:
+    rows of 3, base axes).  ``status`` is "ok" or a
     failure kind ("out_of_reach", "infeasible", "failed", "invalid"), with ``reason`` in words."""
 
     status: str
@@ -96,25 +99,145 @@ class OCPResult:
     w: np.ndarray | None = None  # primal/dual of the NLP, for warm starts
     lam_x: np.ndarray | None = None
     lam_g: np.ndarray | None = None
+    nbq: int = 3  # base coordinates in q: 3 planar [x, y, yaw], 7 free [p, quaternion xyzw]
 
     @property
     def ok(self) -> bool:
         return self.status == "ok"
 
     @property
+    def nbv(self) -> int:
+        return 3 if self.nbq == 3 else 6
+
+    @property
+    def base_pose(self) -> np.ndarray:
+        return self.q[:, :self.nbq]
+
+    @property
     def theta(self) -> np.ndarray:
-        return self.q[:, 3:]
+        return self.q[:, self.nbq:]
 
     @property
     def theta_dot(self) -> np.ndarray:
-        return self.v[:, 3:]
+        return self.v[:, self.nbv:]
 
     @property
     def theta_ddot(self) -> np.ndarray:
-        return self.dv[:, 3:]
+        return self.dv[:, self.nbv:]
 
 
-class CaptureOCP:
+class IpoptOCP:
+    """What the planar and the spatial transcriptions share: the IPOPT solvers (cold and warm
+    options), their CSE'd derivative functions, input checks and the result classification.
+    Subclasses set ``nlp``, ``settings``, ``n``, ``kin``, ``effort``, ``lbx``, ``ubx``."""
+
+    settings: OCPSettings
+    nlp: dict[str, Any]
+    _solvers: dict[bool, Any]
+    _deriv: dict[str, ca.Function] | None
+
+    def _solver(self, warm: bool) -> Any:
+        if warm in self._solvers:
+            return self._solvers[warm]
+        s = self.settings
+        ipopt: dict[str, Any] = {
+            "tol": s.tolerance, "max_iter": min(s.max_iterations, s.warm_max_iterations) if warm
+            else s.max_iterations, "print_level": s.print_level,
+            "linear_solver": s.linear_solver, "hessian_approximation": "exact",
+            "mumps_pivot_order": 6, "mumps_permuting_scaling": 0, "mumps_scaling": 0,
+            "acceptable_tol": max(1e-6, 100 * s.tolerance), "acceptable_iter": 5,
+            "constr_viol_tol": 1e-6,
+            "sb": "yes",
+        }
+        if warm:
+            ipopt.update({"warm_start_init_point": "yes", "warm_start_bound_push": 1e-3,
+                          "warm_start_mult_bound_push": 1e-3, "warm_start_slack_bound_push": 1e-3,
+                          "mu_init": 1e-5,
+                          # Mehrotra predictor-corrector with the adaptive barrier: on 2 cm
+                          # boundary perturbations 9 iterations median / 15 max instead of 14 / 74
+                          # (with the monotone strategy some feasible samples ran into the
+                          # warm-start iteration limit and were reported infeasible); same optima
+                          "mehrotra_algorithm": "yes", "mu_strategy": "adaptive"})
+        opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False, "record_time": True,
+                **self._derivatives()}
+        solver = ca.nlpsol("capture_ocp", "ipopt", self.nlp, opts)
+        self._solvers[warm] = solver
+        return solver
+
+    def _derivatives(self) -> dict[str, ca.Function]:
+        """The derivative functions IPOPT calls (Lagrangian Hessian, constraint Jacobian, cost
+        gradient): CasADi's own, rebuilt after common-subexpression elimination (the SX
+        virtual machine then runs ~20 % fewer instructions); shared by both solvers."""
+        if self._deriv is None:
+            base = ca.nlpsol("capture_ocp_oracle", "ipopt", self.nlp, {"ipopt": {"sb": "yes"}})
+            out: dict[str, ca.Function] = {}
+            for key, name in (("hess_lag", "nlp_hess_l"), ("jac_g", "nlp_jac_g"),
+                              ("grad_f", "nlp_grad_f")):
+                f = base.get_function(name)
+                args = [ca.SX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
+                res = [ca.cse(r) for r in f.call(args)]
+                out[key] = ca.Function(name, args, res, f.name_in(), f.name_out())
+            self._deriv = out
+        return self._deriv
+
+    def _invalid(self, theta0: Any, r_ef: Any, horizon: Any, base_pose0: Any,
+                 dtheta0: Any) -> OCPResult | None:
+        """An ``invalid`` result naming the bad input (wrong size or not finite), else None."""
+        n = self.n
+        checks = [("theta0", theta0, n), ("grasp point", r_ef, None), ("horizon", horizon, 1)]
+        if base_pose0 is not None and len(base_pose0) != 0:
+            checks.append(("base pose at t0", base_pose0, 3))
+        if dtheta0 is not None:
+            checks.append(("joint rates at t0", dtheta0, n))
+        for what, val, size in checks:
+            try:
+                a = np.asarray(val, float).ravel()
+            except (TypeError, ValueError):
+                return OCPResult("invalid", f"{what}: not a numeric vector")
+            if size is not None and a.size != size or size is None and a.size < self.kin.dim:
+                return OCPResult("invalid", f"{what}: expected {size or self.kin.dim} entries, "
+                                 f"got {a.size}")
+            if not np.all(np.isfinite(a)):
+                return OCPResult("invalid", f"{what}: not finite ({a.tolist()})")
+        return None
+
+    def _classify(self, sol: dict, stats: dict, wv: np.ndarray, horizon: float
+                  ) -> tuple[str, str, int, str]:
+        """(status, reason, iterations, IPOPT status) of a solve: "ok" when IPOPT converged and the
+        constraints and bounds hold."""
+        lbg = np.asarray(getattr(self, "lbg", 0.0), float)
+        ubg = np.asarray(getattr(self, "ubg", 0.0), float)
+        g = np.asarray(sol["g"]).ravel()
+        viol = float(max(np.max(lbg - g), np.max(g - ubg), 0.0)) if g.size else 0.0
+        # IPOPT relaxes the bounds by 1e-8 relative (bound_relax_factor)
+        slack = 1e-7 + 1e-8 * np.minimum(np.abs(np.where(np.isfinite(self.lbx), self.lbx, 0)) +
+                                         np.abs(np.where(np.isfinite(self.ubx), self.ubx, 0)), 1e6)
+        bound_viol = float(max(np.max(self.lbx - wv - slack), np.max(wv - self.ubx - slack), 0.0))
+        status_txt = str(stats.get("return_status", ""))
+        iters = int(stats.get("iter_count", 0))
+        good = status_txt in ("Solve_Succeeded", "Solved_To_Acceptable_Level") and viol < 1e-5 \
+            and bound_viol <= 0.0
+        if good:
+            status, reason = "ok", ""
+        elif status_txt in ("Infeasible_Problem_Detected", "Restoration_Failed",
+                            "Local_Infeasibility") or viol > 1e-4:
+            status = "infeasible"
+            reason = (f"no trajectory satisfies the constraints (IPOPT: {status_txt}, max constraint "
+                      f"violation {viol:.2e}); the grasp point may be unreachable in t_f - t0 = "
+                      f"{horizon:.3f} s under the torque limits {self.effort.tolist()} N m")
+        elif status_txt == "Maximum_Iterations_Exceeded" and viol > 1e-5:
+            status = "infeasible"
+            reason = (f"no feasible trajectory found within {iters} iterations (max constraint "
+                      f"violation {viol:.2e}): the grasp point is likely unreachable in t_f - t0 = "
+                      f"{horizon:.3f} s under the torque and joint limits")
+        else:
+            status = "failed"
+            reason = f"IPOPT did not converge: {status_txt} after {iters} iterations " \
+                     f"(max constraint violation {viol:.2e})"
+        return status, reason, iters, status_txt
+
+
+class CaptureOCP(IpoptOCP):
     """Parametric minimum-reaction-torque OCP (planar root joint), one IPOPT solver reused."""
 
     def __init__(self, dynamics: FreeFloatingDynamics, settings: OCPSettings | None = None,
@@ -253,50 +376,6 @@ class CaptureOCP:
         self.ubx = ub.T.ravel()
         self.f_tau_r = lambda a: self.I0 * a
 
-    def _solver(self, warm: bool) -> Any:
-        if warm in self._solvers:
-            return self._solvers[warm]
-        s = self.settings
-        ipopt: dict[str, Any] = {
-            "tol": s.tolerance, "max_iter": min(s.max_iterations, s.warm_max_iterations) if warm
-            else s.max_iterations, "print_level": s.print_level,
-            "linear_solver": s.linear_solver, "hessian_approximation": "exact",
-            "mumps_pivot_order": 6, "mumps_permuting_scaling": 0, "mumps_scaling": 0,
-            "acceptable_tol": max(1e-6, 100 * s.tolerance), "acceptable_iter": 5,
-            "constr_viol_tol": 1e-6,
-            "sb": "yes",
-        }
-        if warm:
-            ipopt.update({"warm_start_init_point": "yes", "warm_start_bound_push": 1e-3,
-                          "warm_start_mult_bound_push": 1e-3, "warm_start_slack_bound_push": 1e-3,
-                          "mu_init": 1e-5,
-                          # Mehrotra predictor-corrector with the adaptive barrier: on 2 cm
-                          # boundary perturbations 9 iterations median / 15 max instead of 14 / 74
-                          # (with the monotone strategy some feasible samples ran into the
-                          # warm-start iteration limit and were reported infeasible); same optima
-                          "mehrotra_algorithm": "yes", "mu_strategy": "adaptive"})
-        opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False, "record_time": True,
-                **self._derivatives()}
-        solver = ca.nlpsol("capture_ocp", "ipopt", self.nlp, opts)
-        self._solvers[warm] = solver
-        return solver
-
-    def _derivatives(self) -> dict[str, ca.Function]:
-        """The derivative functions IPOPT calls (Lagrangian Hessian, constraint Jacobian, cost
-        gradient): CasADi's own, rebuilt after common-subexpression elimination (the SX
-        virtual machine then runs ~20 % fewer instructions); shared by both solvers."""
-        if self._deriv is None:
-            base = ca.nlpsol("capture_ocp_oracle", "ipopt", self.nlp, {"ipopt": {"sb": "yes"}})
-            out: dict[str, ca.Function] = {}
-            for key, name in (("hess_lag", "nlp_hess_l"), ("jac_g", "nlp_jac_g"),
-                              ("grad_f", "nlp_grad_f")):
-                f = base.get_function(name)
-                args = [ca.SX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
-                res = [ca.cse(r) for r in f.call(args)]
-                out[key] = ca.Function(name, args, res, f.name_in(), f.name_out())
-            self._deriv = out
-        return self._deriv
-
     # ------------------------------------------------------------------ guesses
     def initial_guess(self, theta0: np.ndarray, theta_f: np.ndarray, horizon: float,
                       yaw0: float = 0.0, dtheta0: np.ndarray | None = None) -> np.ndarray:
@@ -330,27 +409,6 @@ class CaptureOCP:
         pose0 = np.zeros(3) if base_pose0 is None or len(base_pose0) == 0 else np.asarray(base_pose0)
         dth0 = np.zeros(self.n) if dtheta0 is None else np.asarray(dtheta0, float)
         return np.r_[np.asarray(theta0, float), dth0, pose0, np.asarray(r_ef, float)[:2], horizon]
-
-    def _invalid(self, theta0: Any, r_ef: Any, horizon: Any, base_pose0: Any,
-                 dtheta0: Any) -> OCPResult | None:
-        """An ``invalid`` result naming the bad input (wrong size or not finite), else None."""
-        n = self.n
-        checks = [("theta0", theta0, n), ("grasp point", r_ef, None), ("horizon", horizon, 1)]
-        if base_pose0 is not None and len(base_pose0) != 0:
-            checks.append(("base pose at t0", base_pose0, 3))
-        if dtheta0 is not None:
-            checks.append(("joint rates at t0", dtheta0, n))
-        for what, val, size in checks:
-            try:
-                a = np.asarray(val, float).ravel()
-            except (TypeError, ValueError):
-                return OCPResult("invalid", f"{what}: not a numeric vector")
-            if size is not None and a.size != size or size is None and a.size < self.kin.dim:
-                return OCPResult("invalid", f"{what}: expected {size or self.kin.dim} entries, "
-                                 f"got {a.size}")
-            if not np.all(np.isfinite(a)):
-                return OCPResult("invalid", f"{what}: not finite ({a.tolist()})")
-        return None
 
     def solve(self, theta0: np.ndarray, r_ef: np.ndarray, horizon: float,
               base_pose0: np.ndarray | None = None, dtheta0: np.ndarray | None = None,
@@ -431,30 +489,7 @@ class CaptureOCP:
         v = np.column_stack([vt, w, dth.T])
         dv = np.column_stack([np.zeros((K, 2)), alpha, ddth.T])  # base x, y accel. not computed
         t = np.linspace(0.0, horizon, K)
-        g = np.asarray(sol["g"]).ravel()
-        viol = float(np.max(np.abs(g))) if g.size else 0.0
-        bound_viol = float(max(np.max(self.lbx - wv), np.max(wv - self.ubx), 0.0))
-        status_txt = str(stats.get("return_status", ""))
-        iters = int(stats.get("iter_count", 0))
-        good = status_txt in ("Solve_Succeeded", "Solved_To_Acceptable_Level") and viol < 1e-5 \
-            and bound_viol < 1e-7
-        if good:
-            status, reason = "ok", ""
-        elif status_txt in ("Infeasible_Problem_Detected", "Restoration_Failed",
-                            "Local_Infeasibility") or viol > 1e-4:
-            status = "infeasible"
-            reason = (f"no trajectory satisfies the constraints (IPOPT: {status_txt}, max constraint "
-                      f"violation {viol:.2e}); the grasp point may be unreachable in t_f - t0 = "
-                      f"{horizon:.3f} s under the torque limits {self.effort.tolist()} N m")
-        elif status_txt == "Maximum_Iterations_Exceeded" and viol > 1e-5:
-            status = "infeasible"
-            reason = (f"no feasible trajectory found within {iters} iterations (max constraint "
-                      f"violation {viol:.2e}): the grasp point is likely unreachable in t_f - t0 = "
-                      f"{horizon:.3f} s under the torque and joint limits")
-        else:
-            status = "failed"
-            reason = f"IPOPT did not converge: {status_txt} after {iters} iterations " \
-                     f"(max constraint violation {viol:.2e})"
+        status, reason, iters, status_txt = self._classify(sol, stats, wv, horizon)
         return OCPResult(status=status, reason=reason, t=t, q=q, v=v, dv=dv, tau=tau.T,
                          tau_r=self.I0 * alpha, cost=float(sol["f"]), iterations=iters,
                          ipopt_status=status_txt, w=wv, lam_x=np.asarray(sol["lam_x"]).ravel(),
@@ -493,5 +528,18 @@ class CaptureOCP:
         return replace(worst, reason=reasons, solve_time=total), results
 
 
-def ocp_from_scenario(scenario: Scenario, dynamics: FreeFloatingDynamics) -> CaptureOCP:
-    return CaptureOCP(dynamics, OCPSettings.from_scenario(scenario))
+def ocp_from_scenario(scenario: Scenario, dynamics: FreeFloatingDynamics) -> Any:
+    """The transcription for the scenario's root joint: ``CaptureOCP`` (planar) or
+    ``SpatialCaptureOCP`` (free)."""
+    settings = OCPSettings.from_scenario(scenario)
+    if dynamics.model.planar:
+        if scenario["planner.terminal"] != "rest" or scenario["planner.approach_cone"] > 0:
+            raise ValueError("planner.terminal 'match' and planner.approach_cone are implemented "
+                             "for a free root joint only (scenario.root_joint: free)")
+        return CaptureOCP(dynamics, settings)
+    from .ocp_spatial import SpatialCaptureOCP, SpatialSettings
+
+    spatial = SpatialSettings(terminal=str(scenario["planner.terminal"]),
+                              approach_cone=float(scenario["planner.approach_cone"]),
+                              max_branches=int(scenario["planner.max_branches"]))
+    return SpatialCaptureOCP(dynamics, replace(settings, warm_max_iterations=80), spatial=spatial)

@@ -20,7 +20,7 @@ import numpy as np
 
 from .config import Scenario
 from .dynamics import FreeFloatingDynamics, dynamics_from_scenario
-from .ocp import CaptureOCP, OCPResult, ocp_from_scenario
+from .ocp import OCPResult, ocp_from_scenario
 from .plan import CaptureInfo, Plan
 from .sampling import SampleSolver, build_plan
 
@@ -43,6 +43,9 @@ class PlanRequest:
     theta_dot0: np.ndarray | None = None
     grasp_orientation: np.ndarray | None = None
     samples: int | None = None
+    # predicted target over the approach: rows [t (s from t0), x, y, z, qx, qy, qz, qw] (world,
+    # COM and attitude); None: the clearance to the target is not checked
+    target_path: np.ndarray | None = None
 
 
 class CapturePlanner:
@@ -52,7 +55,7 @@ class CapturePlanner:
         t_setup = time.perf_counter()
         self.scenario = scenario
         self.dyn = dynamics or dynamics_from_scenario(scenario)
-        self.ocp: CaptureOCP = ocp_from_scenario(scenario, self.dyn)
+        self.ocp = ocp_from_scenario(scenario, self.dyn)  # planar or spatial transcription
         self.samples = int(scenario["planner.samples"])
         self.sampler = str(scenario["planner.sampler"])
         workers = int(scenario["planner.workers"]) if self.samples > 0 else 1
@@ -67,19 +70,23 @@ class CapturePlanner:
         """Stop the worker processes."""
         self.solver.close()
 
+    def solve_kw(self, request: PlanRequest) -> dict[str, Any]:
+        return spatial_solve_kw(self.scenario, self.dyn, request.grasp_velocity,
+                                request.grasp_orientation)
+
     def nominal(self, request: PlanRequest) -> OCPResult:
         """Nominal OCP: warm start from the previous nominal, else (or on failure) every IK branch."""
-        pose0 = request.base_pose0
-        rates = request.theta_dot0
+        pose0, rates = request.base_pose0, request.theta_dot0
+        kw = self.solve_kw(request)
         if self._previous is not None and self._previous.ok:
             warm = self.ocp.solve(request.theta0, request.grasp_position, request.horizon, pose0,
-                                  rates, guess=self._previous)
+                                  rates, guess=self._previous, **kw)
             if warm.ok or (rates is not None and np.any(np.asarray(rates))):
                 # From a moving arm (a replan during the approach) the previous plan is the right
                 # guess; cold starts from rest on every IK branch only cost time.
                 return warm
         best, _ = self.ocp.solve_branches(request.theta0, request.grasp_position, request.horizon,
-                                          pose0, rates)
+                                          pose0, rates, **kw)
         return best
 
     def plan(self, request: PlanRequest) -> Plan:
@@ -95,14 +102,82 @@ class CapturePlanner:
         if nominal.ok:
             self._previous = nominal
         samples = self.samples if request.samples is None else int(request.samples)
-        return build_plan(self.ocp, request.theta0, r, request.horizon, capture,
-                          base_pose0=request.base_pose0, samples=samples,
-                          sampler=self.sampler, seed=int(s["planner.seed"]),
-                          sigma_initial=s["planner.sigma_initial"],
-                          sigma_final=s["planner.sigma_final"], workers=self.solver.workers,
-                          solver=self.solver, nominal=nominal,
-                          theta_dot0=request.theta_dot0, setup_time=self.setup_time,
-                          t_start=t_start)
+        try:
+            plan = build_plan(self.ocp, request.theta0, r, request.horizon, capture,
+                              base_pose0=request.base_pose0, samples=samples,
+                              sampler=self.sampler, seed=int(s["planner.seed"]),
+                              sigma_initial=s["planner.sigma_initial"],
+                              sigma_final=s["planner.sigma_final"], workers=self.solver.workers,
+                              solver=self.solver, nominal=nominal,
+                              theta_dot0=request.theta_dot0, setup_time=self.setup_time,
+                              t_start=t_start, solve_kw=self.solve_kw(request))
+        except ValueError as exc:  # e.g. sigma_initial with fewer entries than the dimension
+            return failed_plan(self.ocp, capture, "invalid", str(exc), t_start, self.setup_time)
+        if plan.ok and request.target_path is not None:
+            plan = self.check_clearance(plan, request.target_path)
+        return plan
+
+    def check_clearance(self, plan: Plan, target_path: np.ndarray) -> Plan:
+        return check_plan_clearance(self.scenario, self.ocp, plan, target_path, self.setup_time)
+
+
+def spatial_solve_kw(scenario: Scenario, dyn: FreeFloatingDynamics,
+                     grasp_velocity: np.ndarray | None,
+                     grasp_orientation: np.ndarray | None) -> dict[str, Any]:
+    """Boundary data only the spatial OCP takes: the grasp velocity [m/s] (terminal 'match') and
+    the grasp axis in world at t_f (target.grasp_axis rotated by the target attitude at t_f)."""
+    if dyn.model.planar:
+        return {}
+    kw: dict[str, Any] = {}
+    if grasp_velocity is not None:
+        kw["grasp_velocity"] = np.asarray(grasp_velocity, float)[:3]
+    axis = np.asarray(scenario["target.grasp_axis"], float)
+    if grasp_orientation is not None and np.linalg.norm(axis) > 0:
+        from .collision import _quat_rot
+
+        g = _quat_rot(np.asarray(grasp_orientation, float)) @ axis
+        kw["grasp_axis"] = g / np.linalg.norm(g)
+    return kw
+
+
+def check_plan_clearance(scenario: Scenario, ocp: Any, plan: Plan, target_path: np.ndarray,
+                         setup_time: float = 0.0) -> Plan:
+    """Refuse a plan whose arm comes closer than planner.clearance to the target's box before
+    the contact window (status 'collision', zero rows: the caller holds)."""
+    from .collision import check_clearance
+
+    s, dyn = scenario, ocp.dyn
+    path = np.asarray(target_path, float)
+    if path.ndim != 2 or path.shape[1] != 8 or not np.all(np.isfinite(path)):
+        return failed_plan(ocp, plan.capture, "invalid", "target path: expected finite rows "
+                           "[t, x, y, z, qx, qy, qz, qw]", time.perf_counter(), setup_time)
+    q = np.column_stack([plan.base_pose, plan.theta])
+    res = check_clearance(dyn, plan.t, q, path, float(s["target.half_size"]),
+                          float(s["planner.clearance"]), float(s["planner.contact_window"]))
+    plan.extra["clearance"] = res
+    if res.ok:
+        return plan
+    body = dyn.model.bodies[res.body].name if res.body >= 0 else "?"
+    reason = (f"the arm ({body}) comes {res.min_distance:.3f} m from the target's box at "
+              f"t0 + {res.time:.2f} s (clearance {s['planner.clearance']} m required before "
+              f"the last {s['planner.contact_window']} s)")
+    out = failed_plan(ocp, plan.capture, "collision", reason, time.perf_counter(), setup_time)
+    out.summary.solve_time_s = plan.summary.solve_time_s
+    out.extra.update(plan.extra, rejected=plan)
+    return out
+
+
+def failed_plan(ocp: Any, capture: CaptureInfo, status: str, reason: str, t_start: float,
+                setup_time: float = 0.0) -> Plan:
+    """A plan with zero rows and status '<status>: <reason>' (the caller holds the arm)."""
+    from .plan import PlanSummary
+
+    n, dim, nbq = ocp.n, ocp.kin.dim, ocp.dyn.model.base_nq
+    z = np.zeros((0, n))
+    return Plan(np.zeros(0), z, z, z, z, np.zeros((0, nbq)), np.zeros((0, dim)), capture,
+                PlanSummary(math.inf, math.inf, [math.nan] * dim, [False] * n,
+                            time.perf_counter() - t_start, 0, "none", f"{status}: {reason}",
+                            setup_time))
 
 
 def __getattr__(name: str) -> Any:

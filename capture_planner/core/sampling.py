@@ -208,7 +208,7 @@ class SampleSolution:
     status: str
     reason: str
     cost: float
-    yaw: np.ndarray
+    yaw: np.ndarray  # base attitude on the grid: planar yaw (K,), free root quaternions (K, 4)
     theta: np.ndarray
     theta_dot: np.ndarray
     theta_ddot: np.ndarray
@@ -227,6 +227,7 @@ class SampleProblem:
     horizon: float
     nominal: OCPResult
     theta_dot0: np.ndarray | None = None  # measured joint rates at t0 [rad/s] (None: zero)
+    solve_kw: dict[str, Any] = field(default_factory=dict)  # free root: grasp velocity, axis
 
 
 def solve_sample(ocp: CaptureOCP, prob: SampleProblem, index: int, point: np.ndarray
@@ -243,11 +244,12 @@ def solve_sample(ocp: CaptureOCP, prob: SampleProblem, index: int, point: np.nda
                               "solution inside the joint limits", math.inf, np.zeros(0), empty,
                               empty, empty, 0, time.perf_counter() - t0)
     res = ocp.solve(ik.theta, rf, prob.horizon, prob.base_pose0, prob.theta_dot0,
-                    guess=prob.nominal)
+                    guess=prob.nominal, **prob.solve_kw)
     if not res.ok:
         return SampleSolution(index, res.status, res.reason, math.inf, np.zeros(0), empty, empty,
                               empty, res.iterations, time.perf_counter() - t0)
-    return SampleSolution(index, "ok", "", res.cost, res.q[:, 2].copy(), res.theta.copy(),
+    att = res.base_pose[:, 2] if res.nbq == 3 else res.base_pose[:, 3:7]
+    return SampleSolution(index, "ok", "", res.cost, att.copy(), res.theta.copy(),
                           res.theta_dot.copy(), res.theta_ddot.copy(), res.iterations,
                           time.perf_counter() - t0)
 
@@ -348,6 +350,7 @@ class ExpectedTrajectory:
     """x* = E[x~] on the knot grid (Eq. 19-20), from the successful samples (weights renormalised).
 
     ``theta``, ``theta_dot``, ``theta_ddot`` (K, n); ``yaw_mean`` mean of the sampled base yaws
+    (free root: of the sampled quaternions, normalised)
     (for diagnostics; the plan's base path is integrated from x*)."""
 
     t: np.ndarray
@@ -373,16 +376,24 @@ def expected_trajectory(t: np.ndarray, sols: list[SampleSolution], weights: np.n
         t=np.asarray(t), theta=weighted_mean(np.stack([s.theta for s in ok]), w),
         theta_dot=weighted_mean(np.stack([s.theta_dot for s in ok]), w),
         theta_ddot=weighted_mean(np.stack([s.theta_ddot for s in ok]), w),
-        yaw_mean=weighted_mean(np.stack([s.yaw for s in ok]), w),
+        yaw_mean=_mean_attitude(np.stack([s.yaw for s in ok]), w),
         n_ok=len(ok), n_failed=len(fails), failures=fails)
+
+
+def _mean_attitude(att: np.ndarray, w: np.ndarray) -> np.ndarray:
+    m = weighted_mean(att, w)
+    if m.ndim == 2 and m.shape[1] == 4:  # quaternions (same hemisphere: small spread)
+        m = m / np.linalg.norm(m, axis=1, keepdims=True)
+    return m
 
 
 @dataclass
 class TrajectoryEvaluation:
     """Inverse dynamics and direct kinematics of a joint trajectory (tau* = Lambda^-1(x*),
-    r_e* = Gamma(x*), Sec. 4 after Eq. 20): base pose (K, 3) [x, y, yaw], base rate, base angular
-    acceleration, joint torques (K, n) [N m], reaction torque about the base COM [N m], end-effector
-    positions (K, dim) [m], cost J (Eq. 14, Simpson)."""
+    r_e* = Gamma(x*), Sec. 4 after Eq. 20): base pose (K, 3) [x, y, yaw] (free root (K, 7)
+    [x, y, z, qx, qy, qz, qw]), joint torques (K, n) [N m], reaction torque about the base COM
+    [N m] (free root (K, 3), base axes), end-effector positions (K, dim) [m], cost J (Eq. 14,
+    Simpson)."""
 
     base_pose: np.ndarray
     tau: np.ndarray
@@ -401,7 +412,9 @@ def evaluate_trajectory(ocp: CaptureOCP, t: np.ndarray, theta: np.ndarray, theta
     does not depend on the base yaw (rotation invariance, checked by the OCP), so the base yaw is
     the quadrature of w along the spline (Gauss-Legendre, ``nodes`` per knot interval, one mapped
     call) and the base translation follows from the fixed COM; no ODE integration.  Without the
-    invariance the yaw is integrated as an ODE (``solve_ivp``)."""
+    invariance the yaw is integrated as an ODE (``solve_ivp``).  Free root: ``evaluate_spatial``."""
+    if not ocp.dyn.model.planar:
+        return evaluate_spatial(ocp, t, theta, theta_dot, theta_ddot, base_pose0, nodes)
     d = ocp.dyn
     n = ocp.n
     t = np.asarray(t, float)
@@ -447,6 +460,71 @@ def evaluate_trajectory(ocp: CaptureOCP, t: np.ndarray, theta: np.ndarray, theta
     return TrajectoryEvaluation(pose, tau, tau_r, ee, cost)
 
 
+def evaluate_spatial(ocp: Any, t: np.ndarray, theta: np.ndarray, theta_dot: np.ndarray,
+                     theta_ddot: np.ndarray, base_pose0: np.ndarray,
+                     substeps: int = 8) -> TrajectoryEvaluation:
+    """Free root: the base attitude integrated in 3-D from zero momentum along the cubic Hermite
+    joint path, the base rate w_b(theta, dtheta) (base axes; it does not depend on the attitude,
+    rotation invariance checked by the OCP), quaternion kinematics dq/dt = q (x) [w_b / 2; 0] by
+    classical Runge-Kutta with ``substeps`` steps per knot interval (all rates in one mapped
+    call); base translation from the fixed system COM; torques and tau_r (base axes) by the
+    inverse dynamics of the OCP."""
+    from .ocp_spatial import quat_mul_np
+
+    t = np.asarray(t, float)
+    theta, theta_dot = np.asarray(theta, float), np.asarray(theta_dot, float)
+    theta_ddot = np.asarray(theta_ddot, float)
+    pose0 = np.asarray(base_pose0, float)
+    K = len(t)
+    spline = CubicHermiteSpline(t, theta, theta_dot, axis=0)
+    dspline = spline.derivative()
+    hs = np.diff(t) / substeps
+    starts = (t[:-1, None] + hs[:, None] * np.arange(substeps)[None, :]).ravel()
+    hstep = np.repeat(hs, substeps)
+    ts = np.column_stack([starts, starts + hstep / 2, starts + hstep]).ravel()
+    m = len(ts)
+    wb = np.asarray(ocp.f_w.map(m)(spline(ts).T, dspline(ts).T)).T.reshape(-1, 3, 3)
+
+    def rate(q: np.ndarray, w: np.ndarray) -> np.ndarray:
+        return 0.5 * quat_mul_np(q, np.r_[w, 0.0])
+
+    quat = np.zeros((K, 4))
+    q = pose0[3:7] / np.linalg.norm(pose0[3:7])
+    quat[0] = q
+    for i in range(len(starts)):
+        h = hstep[i]
+        w0, wm, w1 = wb[i]
+        k1 = rate(q, w0)
+        k2 = rate(q + h / 2 * k1, wm)
+        k3 = rate(q + h / 2 * k2, wm)
+        k4 = rate(q + h * k3, w1)
+        q = q + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        q = q / np.linalg.norm(q)
+        if (i + 1) % substeps == 0:
+            quat[(i + 1) // substeps] = q
+    rc = np.asarray(ocp.dyn.f_com(np.r_[pose0, theta[0]])).ravel()
+    g = np.asarray(ocp.dyn.f_com.map(K)(np.vstack([np.zeros((3, K)), quat.T, theta.T]))).T
+    pose = np.column_stack([rc[None, :] - g, quat])
+    _, _, tau, tau_r = (np.asarray(x) for x in ocp.f_inverse.map(K)(theta.T, theta_dot.T,
+                                                                     theta_ddot.T))
+    ee = np.asarray(ocp.kin.f_ee_fixed_base.map(K)(theta.T, pose.T)).T.reshape(K, ocp.kin.dim)
+    tr2 = np.sum(tau_r**2, axis=0)
+    h2 = t[2] - t[0] if K >= 3 else 0.0
+    cost = float(np.sum(h2 / 6 * (tr2[0:-1:2] + 4 * tr2[1::2] + tr2[2::2]))) if K >= 3 else 0.0
+    return TrajectoryEvaluation(pose, tau.T, tau_r.T, ee, cost)
+
+
+def attitude_change(base_pose: np.ndarray) -> np.ndarray:
+    """Per row: the base attitude change from the first row [rad]; planar |yaw - yaw0|, free
+    root the rotation angle of R0(t0)^T R0(t) (2 acos |<q0, q>|)."""
+    base_pose = np.asarray(base_pose, float)
+    if base_pose.shape[1] == 3:
+        return np.abs(base_pose[:, 2] - base_pose[0, 2])
+    q = base_pose[:, 3:7] / np.linalg.norm(base_pose[:, 3:7], axis=1, keepdims=True)
+    c = np.clip(np.abs(q @ q[0]), 0.0, 1.0)
+    return 2 * np.arccos(c)
+
+
 @dataclass
 class StochasticResult:
     """Result of the sampled plan: x*, its evaluation, the samples and timings [s]."""
@@ -466,14 +544,15 @@ def stochastic_plan(ocp: CaptureOCP, nominal: OCPResult, dist: BoundaryDistribut
                     theta_ref: np.ndarray, base_pose0: np.ndarray, horizon: float,
                     sampler: str = "qmc", n: int = 64, seed: int = 0, workers: int = 1,
                     progress: bool = False, solver: SampleSolver | None = None,
-                    theta_dot0: np.ndarray | None = None,
+                    theta_dot0: np.ndarray | None = None, solve_kw: dict | None = None,
                     **sampler_kw: Any) -> StochasticResult:
     """Eq. 18-20: draw boundary samples, solve one OCP per sample, return x* and tau*, r_e*.
     ``theta_dot0``: joint rates at t0 [rad/s] shared by every sample (None: zero)."""
     t0 = time.perf_counter()
     samples = draw(sampler, dist, n, seed, **sampler_kw)
     prob = SampleProblem(np.asarray(theta_ref, float), np.asarray(base_pose0, float), horizon,
-                         nominal, None if theta_dot0 is None else np.asarray(theta_dot0, float))
+                         nominal, None if theta_dot0 is None else np.asarray(theta_dot0, float),
+                         dict(solve_kw or {}))
     own = solver is None
     solver = solver or SampleSolver(ocp, workers)
     try:
@@ -502,7 +581,7 @@ def stochastic_plan(ocp: CaptureOCP, nominal: OCPResult, dist: BoundaryDistribut
 # ====================================================================== planner facade
 def _summary_arrays(ocp: CaptureOCP, theta: np.ndarray, tau: np.ndarray, base_pose: np.ndarray,
                     ee: np.ndarray, r_ef: np.ndarray) -> tuple[float, list[float], list[bool]]:
-    att = float(np.max(np.abs(base_pose[:, 2] - base_pose[0, 2])))
+    att = float(np.max(attitude_change(base_pose)))
     err = np.abs(ee[-1] - np.asarray(r_ef, float)[:ocp.kin.dim]).tolist()
     sat = (np.max(np.abs(tau), axis=0) >= (1 - 1e-3) * ocp.effort).tolist()
     return att, err, sat
@@ -514,21 +593,26 @@ def build_plan(ocp: CaptureOCP, theta0: np.ndarray, r_ef: np.ndarray, horizon: f
                sigma_final: Sequence[float] = (0.02, 0.02), workers: int = 1,
                progress: bool = False, solver: SampleSolver | None = None,
                nominal: OCPResult | None = None, theta_dot0: np.ndarray | None = None,
-               setup_time: float = 0.0, t_start: float | None = None) -> Any:
+               setup_time: float = 0.0, t_start: float | None = None,
+               solve_kw: dict | None = None) -> Any:
     """Nominal OCP (all IK branches) and, with ``samples`` > 0 or sampler 'sigma', the expected
     trajectory over the uncertain boundaries; returns a ``plan.Plan`` (status in its summary).
     ``capture`` is a ``plan.CaptureInfo``; ``theta0``, ``theta_dot0`` are the measured joint
     angles [rad] and rates [rad/s] at t0 (rates None: zero).  ``setup_time`` [s] (one-time solver
     construction) is reported as ``summary.setup_time_s``; ``summary.solve_time_s`` counts from
     ``t_start`` (``time.perf_counter()``; default: now, so a nominal given by the caller is
-    included only when the caller passes its own start time)."""
+    included only when the caller passes its own start time).  ``solve_kw``: extra boundary data
+    of the spatial OCP (``grasp_velocity``, ``grasp_axis``)."""
     from .plan import Plan, PlanSummary
 
     t_start = time.perf_counter() if t_start is None else t_start
-    pose0 = np.zeros(3) if base_pose0 is None or len(base_pose0) == 0 else np.asarray(base_pose0)
+    pose0 = ocp.dyn.default_base_pose() if base_pose0 is None or len(base_pose0) == 0 \
+        else np.asarray(base_pose0, float)
     n, dim = ocp.n, ocp.kin.dim
+    nbq = ocp.dyn.model.base_nq
     if nominal is None or not nominal.ok:
-        nominal, _ = ocp.solve_branches(theta0, r_ef, horizon, pose0, theta_dot0)
+        nominal, _ = ocp.solve_branches(theta0, r_ef, horizon, pose0, theta_dot0,
+                                        **(solve_kw or {}))
     use_sampling = samples > 0  # sigma: any samples > 0 means 2d+1 points
     n_used = 0
     label = "none"
@@ -536,7 +620,7 @@ def build_plan(ocp: CaptureOCP, theta0: np.ndarray, r_ef: np.ndarray, horizon: f
 
     def failed(status: str, reason: str) -> Plan:
         z = np.zeros((0, n))
-        return Plan(np.zeros(0), z, z, z, z, np.zeros((0, 3)), np.zeros((0, dim)), capture,
+        return Plan(np.zeros(0), z, z, z, z, np.zeros((0, nbq)), np.zeros((0, dim)), capture,
                     PlanSummary(math.inf, math.inf, [math.nan] * dim, [False] * n,
                                 time.perf_counter() - t_start, n_used, label,
                                 f"{status}: {reason}", setup_time), extra=extra)
@@ -545,16 +629,16 @@ def build_plan(ocp: CaptureOCP, theta0: np.ndarray, r_ef: np.ndarray, horizon: f
         return failed(nominal.status, nominal.reason)
     if not use_sampling:
         q = nominal.q
-        ee = np.array([ocp.kin.position_fixed_base(q[k, 3:], q[k, :3]) for k in range(len(q))])
-        att, err, sat = _summary_arrays(ocp, nominal.theta, nominal.tau, q[:, :3], ee, r_ef)
+        ee = np.array([ocp.kin.position_fixed_base(q[k, nbq:], q[k, :nbq]) for k in range(len(q))])
+        att, err, sat = _summary_arrays(ocp, nominal.theta, nominal.tau, q[:, :nbq], ee, r_ef)
         return Plan(nominal.t, nominal.theta, nominal.theta_dot, nominal.theta_ddot, nominal.tau,
-                    q[:, :3].copy(), ee, capture,
+                    q[:, :nbq].copy(), ee, capture,
                     PlanSummary(nominal.cost, att, err, sat, time.perf_counter() - t_start, 0,
                                 "none", "ok", setup_time), tau_interpolation="linear", extra=extra)
     r_e0 = ocp.kin.position_fixed_base(theta0, pose0)
     dist = BoundaryDistribution.create(r_e0, r_ef, sigma_initial, sigma_final, dim)
     res = stochastic_plan(ocp, nominal, dist, theta0, pose0, horizon, sampler, samples, seed,
-                          workers, progress, solver, theta_dot0=theta_dot0)
+                          workers, progress, solver, theta_dot0=theta_dot0, solve_kw=solve_kw)
     n_used, label = len(res.samples.points), sampler
     extra.update(stochastic=res)
     if res.expected is None or res.evaluation is None:

@@ -1,0 +1,475 @@
+"""Minimum-reaction-torque OCP for an n-joint arm on a 6-DOF free-floating base (Sec. 2, 4;
+Eq. 1-6, 10-17 in 3-D).
+
+Problem: over [t0, t_f] minimise J = int tau_r^T tau_r dt, tau_r the moment of the arm on the base
+about the base COM (Eq. 13-14), subject to the free-floating dynamics (Eq. 10), zero angular
+momentum about the system COM, joint angle / rate / torque boxes from the URDF, theta(t0),
+dtheta(t0) the measured joint state, r_e(t_f) = the grasp point, and the terminal mode
+``planner.terminal``: ``rest`` (the paper's: dtheta(t_f) = 0) or ``match`` (tip velocity = grasp
+point velocity at t_f), optionally the tool axis inside ``planner.approach_cone`` of the grasp
+axis.
+
+Transcription (the lessons of the planar one, bench/bench_planner.py):
+
+* **Base attitude as a coordinate**, as a local chart about the initial attitude: modified
+  Rodrigues parameters (MRP) sigma of R0(t0)^T R0(t), R0(t) = R0(t0) R(sigma),
+  dsigma/dt = 1/4 [(1 - s^T s) I + 2 [s x] + 2 s s^T] w_b (w_b: base rate, base axes).  The chart
+  is singular only at a rotation of 2 pi (|sigma| -> inf) and sigma = 0 at t0, so it is
+  singularity-free for every attitude change below 2 pi; a capture manoeuvre turns the base by a
+  few degrees, |sigma| = tan(angle / 4) (checked per result: ``max_attitude_change``).  It needs
+  no normalisation constraint (a unit quaternion would: 4 states for 3 DOF).
+* **Rotation invariance**: with no external wrench the equations of motion and the angular
+  momentum, written with the base rates in base axes, do not depend on the base attitude, so
+  the path constraints are built at R0 = I (checked numerically at construction).
+* **Base translation eliminated** through the fixed system COM (translational block M_tot I):
+  v_t = -P(v_t = 0) / M_tot and a_t = -Q_t(a_t = 0) / M_tot, no new equations.
+* Per knot (interval ends and midpoints): sigma, theta, dtheta (collocated, separated Hermite-
+  Simpson), w_b, dw_b, ddtheta (algebraic), tau (piecewise linear).  Algebraic constraints:
+  L_b(theta, w_b, dtheta) = 0 and the implicit dynamics Q_r(theta, w_b, dtheta, dw_b, ddtheta) =
+  [0; tau] (generalised forces of Kane's form, never the Schur-complement-reduced model).
+* tau_r = I0 dw_b + w_b x I0 w_b in base axes (Euler's equation of the base: only the arm acts on
+  it), so the cost is a quadratic in decision variables (Simpson's rule).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, replace
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from .dynamics import FreeFloatingDynamics
+from .kinematics import ArmKinematics
+from .layout import Layout
+from .ocp import IpoptOCP, OCPResult, OCPSettings
+
+IDENTITY_POSE = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
+
+
+def mrp_kinematics(s: ca.SX) -> ca.SX:
+    """B(s) of dsigma/dt = 1/4 B(s) w_b (modified Rodrigues parameters, body rates)."""
+    I3 = ca.SX.eye(3)
+    S = ca.vertcat(ca.horzcat(0, -s[2], s[1]), ca.horzcat(s[2], 0, -s[0]),
+                   ca.horzcat(-s[1], s[0], 0))
+    return (1 - ca.dot(s, s)) * I3 + 2 * S + 2 * (s @ s.T)
+
+
+def mrp_to_quat(s: Any) -> Any:
+    """Unit quaternion [qx, qy, qz, qw] of the MRP s (CasADi or numbers)."""
+    n2 = ca.dot(s, s) if isinstance(s, (ca.SX, ca.MX)) else float(np.dot(s, s))
+    return ca.vertcat(2 * s / (1 + n2), (1 - n2) / (1 + n2)) if isinstance(s, (ca.SX, ca.MX)) \
+        else np.r_[2 * np.asarray(s) / (1 + n2), (1 - n2) / (1 + n2)]
+
+
+def quat_mul(p: Any, q: Any) -> Any:
+    """Hamilton product p (x) q of [x, y, z, w] quaternions (CasADi)."""
+    pv, pw, qv, qw = p[:3], p[3], q[:3], q[3]
+    return ca.vertcat(pw * qv + qw * pv + ca.cross(pv, qv), pw * qw - ca.dot(pv, qv))
+
+
+def quat_mul_np(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Hamilton product of [x, y, z, w] quaternions, rows broadcast (numbers)."""
+    p, q = np.asarray(p, float), np.asarray(q, float)
+    pv, pw, qv, qw = p[..., :3], p[..., 3:], q[..., :3], q[..., 3:]
+    return np.concatenate([pw * qv + qw * pv + np.cross(pv, qv),
+                           pw * qw - np.sum(pv * qv, -1, keepdims=True)], -1)
+
+
+def quat_to_rot_np(q: np.ndarray) -> np.ndarray:
+    x, y, z, w = np.asarray(q, float) / np.linalg.norm(q)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def kane_generalized_force(d: FreeFloatingDynamics) -> ca.SX:
+    """M(q) dv + c(q, v) in Kane's form Q = sum_i J_i^T F_i, with the body accelerations
+    J_i dv + bias by forward and the projection J^T F by reverse directional derivatives of the
+    body velocities (linear in v): the same equations as ``generalized_force_expr`` with an
+    expression linear in the number of bodies (no explicit mass matrix; checked in the tests)."""
+    vel, wrench = [], []
+    for i, k in d._massive():
+        b = d.model.bodies[i].inertial
+        Iw = d._world_inertia(i)
+        a = ca.jtimes(k.vc, d.v, d.dv) + k.ac_bias
+        alpha = ca.jtimes(k.w, d.v, d.dv) + k.alpha_bias
+        vel += [k.vc, k.w]
+        wrench += [b.mass * a, Iw @ alpha + ca.cross(k.w, Iw @ k.w)]
+    return ca.jtimes(ca.vertcat(*vel), d.v, ca.vertcat(*wrench), True)
+
+
+TERMINAL_MODES = ("rest", "match")
+
+
+@dataclass(frozen=True)
+class SpatialSettings:
+    """Spatial-only settings: terminal mode, approach cone half angle [rad] (<= 0: off), tool
+    axis in the end-effector frame, IK branches tried by a cold solve."""
+
+    terminal: str = "rest"
+    approach_cone: float = 0.0
+    tool_axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    max_branches: int = 4
+
+
+class SpatialCaptureOCP(IpoptOCP):
+    """Parametric minimum-reaction-torque OCP for a free (6-DOF) root joint, one IPOPT solver per
+    start kind (cold / warm) reused for every boundary."""
+
+    def __init__(self, dynamics: FreeFloatingDynamics, settings: OCPSettings | None = None,
+                 kinematics: ArmKinematics | None = None,
+                 spatial: SpatialSettings | None = None) -> None:
+        if dynamics.model.planar:
+            raise ValueError("SpatialCaptureOCP needs a free root joint (use CaptureOCP)")
+        self.dyn = dynamics
+        self.settings = settings or OCPSettings()
+        self.spatial = spatial or SpatialSettings()
+        if self.spatial.terminal not in TERMINAL_MODES:
+            raise ValueError(f"planner.terminal: '{self.spatial.terminal}' is not one of "
+                             f"{TERMINAL_MODES}")
+        self.kin = kinematics or ArmKinematics(dynamics)
+        m = dynamics.model
+        self.n = dynamics.n
+        self.N = self.settings.intervals
+        self.K = 2 * self.N + 1
+        self.lower, self.upper, self.effort = m.lower, m.upper, m.effort
+        self.velocity_limit = m.velocity_limit
+        self.I0 = np.asarray(m.bodies[0].inertial.inertia, float)
+        n = self.n
+        self.knot = Layout(sigma=3, theta=n, dtheta=n, w=3, dw=3, ddtheta=n, tau=n)
+        self.par = Layout(theta0=n, dtheta0=n, pose0=7, r_ef=3, v_ef=3, horizon=1, axis=3)
+        self.nz = self.knot.size
+        self.expand = True
+        self._build_model()
+        self._build_nlp()
+        self._solvers: dict[bool, Any] = {}
+        self._deriv: dict[str, ca.Function] | None = None
+        self._fast: dict[int, Any] = {}
+
+    # ------------------------------------------------------------------ model at R0 = I
+    def _build_model(self) -> None:
+        d, n = self.dyn, self.n
+        Mtot = d.model.total_mass
+        Mnum = np.asarray(d.f_mass_matrix(np.r_[0.3, -0.2, 0.1, 0.1, 0.2, 0.3, 0.927,
+                                                 np.linspace(0.1, 0.5, n)]))
+        if not np.allclose(Mnum[:3, :3], Mtot * np.eye(3), rtol=1e-12, atol=1e-9):
+            raise RuntimeError("translational mass block is not M_tot * I: base_link origin must be "
+                               "the frame the base translation is expressed in")
+        th, dth = ca.SX.sym("theta", n), ca.SX.sym("dtheta", n)
+        w, dw, ddth = ca.SX.sym("w", 3), ca.SX.sym("dw", 3), ca.SX.sym("ddtheta", n)
+        q_id = ca.vertcat(ca.DM(IDENTITY_POSE), th)
+        P0 = ca.substitute(d.momentum_expr[:3], ca.vertcat(d.q, d.v),
+                           ca.vertcat(q_id, ca.SX.zeros(3), w, dth))
+        vt = -P0 / Mtot  # zero linear momentum
+        v_sub = ca.vertcat(vt, w, dth)
+        L = ca.substitute(d.momentum_expr[3:], ca.vertcat(d.q, d.v), ca.vertcat(q_id, v_sub))
+        Qexpr = kane_generalized_force(d)  # M dv + c without forming M
+        Q0 = ca.substitute(Qexpr, ca.vertcat(d.q, d.v, d.dv),
+                           ca.vertcat(q_id, v_sub, ca.SX.zeros(3), dw, ddth))
+        at = -Q0[:3] / Mtot
+        Q = ca.substitute(Qexpr, ca.vertcat(d.q, d.v, d.dv), ca.vertcat(q_id, v_sub, at, dw, ddth))
+        Qr = Q[3:]
+        self.f_path = ca.Function("path_constraints", [th, w, dth, dw, ddth],
+                                  [ca.cse(ca.vertcat(Qr, L))])
+        self.f_vt = ca.Function("base_translation_velocity_b", [th, w, dth], [vt])
+        # base rate from zero momentum and base acceleration from the base rows (both linear)
+        Aw = ca.jacobian(L, w)
+        w_sol = ca.solve(Aw, -ca.substitute(L, w, ca.SX.zeros(3)))
+        self.f_w = ca.Function("base_rate_b", [th, dth], [w_sol])
+        Ab = ca.jacobian(Qr[:3], dw)
+        dw_sol = ca.solve(Ab, -ca.substitute(Qr[:3], dw, ca.SX.zeros(3)))
+        tau_sol = ca.substitute(Qr[3:], dw, dw_sol)
+        I0 = ca.DM(self.I0)
+        tr = I0 @ dw_sol + ca.cross(w, I0 @ w)
+        inv = ca.substitute(ca.vertcat(dw_sol, tau_sol, tr), w, w_sol)
+        self.f_inverse = ca.Function("inverse_dynamics_b", [th, dth, ddth],
+                                     [w_sol, inv[:3], inv[3:3 + n], inv[3 + n:]],
+                                     ["theta", "dtheta", "ddtheta"], ["w", "dw", "tau", "tau_r"])
+        # end-effector velocity and rotation at R0 = I (base axes)
+        Re, _, ve, _ = d.end_effector(q_id, v_sub)
+        self.f_ee_b = ca.Function("ee_b", [th, w, dth], [Re, ve])
+        self.invariant = self._check_invariance()
+
+    def _check_invariance(self) -> bool:
+        """The path constraints at R0 = I equal the rotated full model at random attitudes."""
+        d, n = self.dyn, self.n
+        rng = np.random.default_rng(7)
+        lo, hi = self.kin.lower, self.kin.upper
+        for _ in range(3):
+            th, dth = rng.uniform(lo, hi), rng.normal(size=n)
+            quat = rng.normal(size=4)
+            quat /= np.linalg.norm(quat)
+            R = quat_to_rot_np(quat)
+            w_b = np.asarray(self.f_w(th, dth)).ravel()
+            vt_b = np.asarray(self.f_vt(th, w_b, dth)).ravel()
+            q = np.r_[0.4, -0.3, 0.2, quat, th]
+            v = np.r_[R @ vt_b, R @ w_b, dth]
+            h = np.asarray(d.f_momentum(q, v)).ravel()
+            if not np.allclose(h, 0, atol=1e-9 * (1 + np.abs(v).max())):
+                return False
+            ddth = rng.normal(size=n)
+            dw_b, tau, _ = (np.asarray(x).ravel() for x in self.f_inverse(th, dth, ddth)[1:])
+            # full-model forward dynamics with these torques gives the same accelerations
+            dv = np.asarray(d.f_forward_dynamics(q, v, tau)).ravel()
+            if not (np.allclose(dv[6:], ddth, atol=1e-7 * (1 + np.abs(ddth).max()))
+                    and np.allclose(dv[3:6], R @ dw_b, atol=1e-7 * (1 + np.abs(dw_b).max()))):
+                return False
+        return True
+
+    # ------------------------------------------------------------------ NLP
+    def _build_nlp(self) -> None:
+        """The NLP in MX over mapped SX functions: each per-knot function (and its derivatives)
+        is generated once and called for all knots, which keeps the construction of the solver
+        short for long chains (the fully expanded SX graph of a 7-joint arm took minutes to
+        differentiate)."""
+        n, N, K = self.n, self.N, self.K
+        Sym = ca.SX if self.expand else ca.MX
+        Z = Sym.sym("Z", self.nz, K)
+        z = self.knot.split(Z)
+        Pv = Sym.sym("P", self.par.size)
+        p = self.par.split(Pv)
+        T = p["horizon"]
+        h = T / N
+        quat0 = p["pose0"][3:7]
+        rc = self.dyn.f_com(ca.vertcat(p["pose0"], p["theta0"]))
+
+        eq: list[Any] = []
+        ineq: list[Any] = []
+        path = self.f_path.map(K)(z["theta"], z["w"], z["dtheta"], z["dw"], z["ddtheta"])
+        eq.append(ca.vec(path[:3 + n, :] - ca.vertcat(Sym.zeros(3, K), z["tau"])))
+        eq.append(ca.vec(path[3 + n:, :]))
+        # MRP kinematics and joint states: separated Hermite-Simpson
+        s_sym, w_sym, dw_sym = ca.SX.sym("s", 3), ca.SX.sym("w", 3), ca.SX.sym("dw", 3)
+        fB = ca.Function("mrp_rate", [s_sym, w_sym], [0.25 * mrp_kinematics(s_sym) @ w_sym])
+        ds = fB.map(K)(z["sigma"], z["w"])
+        ys = ca.vertcat(z["sigma"], z["theta"], z["dtheta"])
+        yds = ca.vertcat(ds, z["dtheta"], z["ddtheta"])
+        i0, im, i1 = (list(range(0, K - 1, 2)), list(range(1, K, 2)), list(range(2, K, 2)))
+        eq.append(ca.vec(ys[:, im] - (ys[:, i0] + ys[:, i1]) / 2
+                         - h / 8 * (yds[:, i0] - yds[:, i1])))
+        eq.append(ca.vec(ys[:, i1] - ys[:, i0] - h / 6 * (yds[:, i0] + 4 * yds[:, im]
+                                                          + yds[:, i1])))
+        tau = z["tau"]
+        eq.append(ca.vec(tau[:, im] - (tau[:, i0] + tau[:, i1]) / 2))
+        # boundaries
+        eq.append(z["theta"][:, 0] - p["theta0"])
+        eq.append(z["dtheta"][:, 0] - p["dtheta0"])
+        eq.append(z["sigma"][:, 0])
+        quat_f = quat_mul(quat0, mrp_to_quat(z["sigma"][:, -1]))
+        r_f = self.kin.f_ee_fixed_com(z["theta"][:, -1], quat_f, rc)
+        eq.append(r_f - p["r_ef"])
+        Re_b, ve_b = self.f_ee_b(z["theta"][:, -1], z["w"][:, -1], z["dtheta"][:, -1])
+        R0f = _quat_to_rot(quat_f)
+        if self.spatial.terminal == "rest":
+            eq.append(z["dtheta"][:, -1])
+        else:
+            eq.append(R0f @ ve_b - p["v_ef"])
+        if self.spatial.approach_cone > 0:
+            tool = R0f @ Re_b @ ca.DM(self.spatial.tool_axis) / np.linalg.norm(
+                self.spatial.tool_axis)
+            ineq.append(ca.dot(tool, p["axis"]) - math.cos(self.spatial.approach_cone))
+        G = ca.vertcat(*eq, *ineq)
+        self.n_eq = int(sum(e.shape[0] for e in eq))
+        self.ng = G.shape[0]
+        # cost: Simpson's rule of |I0 dw + w x I0 w|^2 (tau_r about the base COM, base axes)
+        I0 = ca.DM(self.I0)
+        tr = I0 @ dw_sym + ca.cross(w_sym, I0 @ w_sym)
+        f_tr2 = ca.Function("reaction_torque_sq", [w_sym, dw_sym], [ca.dot(tr, tr)])
+        tr2 = f_tr2.map(K)(z["w"], z["dw"])
+        J = ca.sum2(h / 6 * (tr2[:, i0] + 4 * tr2[:, im] + tr2[:, i1]))
+        self.nlp = {"x": ca.vec(Z), "p": Pv, "f": J, "g": G}
+        vmax = np.where(np.isfinite(self.velocity_limit), self.velocity_limit, np.inf)
+        lb = self.knot.full(-np.inf, K, theta=self.lower, tau=-self.effort, dtheta=-vmax)
+        ub = self.knot.full(np.inf, K, theta=self.upper, tau=self.effort, dtheta=vmax)
+        self.lbx = lb.T.ravel()  # ca.vec is column major: knot-major layout
+        self.ubx = ub.T.ravel()
+        self.lbg = np.zeros(self.ng)
+        self.ubg = np.r_[np.zeros(self.n_eq), np.full(self.ng - self.n_eq, np.inf)]
+
+    def _derivatives(self) -> dict[str, ca.Function]:
+        return {}  # MX graph over mapped functions: CasADi's own derivatives
+
+    # ------------------------------------------------------------------ parameters and guesses
+    def parameters(self, theta0: np.ndarray, r_ef: np.ndarray, horizon: float,
+                   base_pose0: np.ndarray | None = None, dtheta0: np.ndarray | None = None,
+                   grasp_velocity: np.ndarray | None = None,
+                   grasp_axis: np.ndarray | None = None) -> np.ndarray:
+        pose0 = IDENTITY_POSE if base_pose0 is None or len(base_pose0) == 0 \
+            else np.asarray(base_pose0, float)
+        pose0 = np.r_[pose0[:3], pose0[3:7] / np.linalg.norm(pose0[3:7])]
+        return self.par.stack(
+            theta0=np.asarray(theta0, float),
+            dtheta0=np.zeros(self.n) if dtheta0 is None else np.asarray(dtheta0, float),
+            pose0=pose0, r_ef=np.asarray(r_ef, float)[:3],
+            v_ef=np.zeros(3) if grasp_velocity is None else np.asarray(grasp_velocity, float)[:3],
+            horizon=[horizon],
+            axis=[0.0, 0.0, 1.0] if grasp_axis is None else np.asarray(grasp_axis, float))
+
+    def initial_guess(self, theta0: np.ndarray, theta_f: np.ndarray, horizon: float,
+                      dtheta0: np.ndarray | None = None) -> np.ndarray:
+        """Quintic from (theta0, dtheta0, 0) to (theta_f, 0, 0); base rate from zero momentum, the
+        base attitude integrated (trapezoid, MRP), torques and accelerations by inverse dynamics."""
+        K, n = self.K, self.n
+        s = np.linspace(0, 1, K)
+        b = 10 * s**3 - 15 * s**4 + 6 * s**5
+        db = (30 * s**2 - 60 * s**3 + 30 * s**4) / horizon
+        ddb = (60 * s - 180 * s**2 + 120 * s**3) / horizon**2
+        v0 = np.zeros(n) if dtheta0 is None else np.asarray(dtheta0, float)
+        c = horizon * (s - 6 * s**3 + 8 * s**4 - 3 * s**5)
+        dc = 1 - 18 * s**2 + 32 * s**3 - 15 * s**4
+        ddc = (-36 * s + 96 * s**2 - 60 * s**3) / horizon
+        dthf = np.asarray(theta_f) - np.asarray(theta0)
+        th = (theta0[:, None] + dthf[:, None] * b + v0[:, None] * c)
+        dth = dthf[:, None] * db + v0[:, None] * dc
+        ddth = dthf[:, None] * ddb + v0[:, None] * ddc
+        w, dw, tau, _ = (np.asarray(x) for x in self.f_inverse.map(K)(th, dth, ddth))
+        sig = np.zeros((3, K))
+        dt = horizon / (K - 1)
+        for k in range(1, K):  # small attitude changes: dsigma ~ w / 4
+            sig[:, k] = sig[:, k - 1] + dt / 8 * (w[:, k - 1] + w[:, k])
+        tau = np.clip(tau, -self.effort[:, None], self.effort[:, None])
+        Z = self.knot.stack(sigma=sig, theta=th, dtheta=dth, w=w, dw=dw, ddtheta=ddth, tau=tau)
+        return Z.T.ravel()
+
+    # ------------------------------------------------------------------ solve
+    def _invalid(self, theta0: Any, r_ef: Any, horizon: Any, base_pose0: Any,
+                 dtheta0: Any) -> OCPResult | None:
+        bad = super()._invalid(theta0, r_ef, horizon, None, dtheta0)
+        if bad is not None:
+            return bad
+        if base_pose0 is not None and len(base_pose0) != 0:
+            a = np.asarray(base_pose0, float).ravel()
+            if a.size != 7 or not np.all(np.isfinite(a)) or abs(np.linalg.norm(a[3:]) - 1) > 1e-3:
+                return OCPResult("invalid", "base pose at t0: expected [x, y, z, qx, qy, qz, qw] "
+                                 f"with a unit quaternion, got {a.tolist()}")
+        return None
+
+    def _com(self, p: np.ndarray) -> np.ndarray:
+        q = np.r_[p[self.par["pose0"]], p[self.par["theta0"]]]
+        return np.asarray(self.dyn.f_com(q)).ravel()
+
+    def solve(self, theta0: np.ndarray, r_ef: np.ndarray, horizon: float,
+              base_pose0: np.ndarray | None = None, dtheta0: np.ndarray | None = None,
+              guess: OCPResult | np.ndarray | None = None, theta_f_guess: np.ndarray | None = None,
+              check_reach: bool = True, grasp_velocity: np.ndarray | None = None,
+              grasp_axis: np.ndarray | None = None) -> OCPResult:
+        """One solve from one initial guess (a previous ``OCPResult``: warm start; a primal vector;
+        or a blend towards ``theta_f_guess``).  ``grasp_axis``: unit vector in world at t_f (the
+        approach cone), ``grasp_velocity`` [m/s] world (terminal mode ``match``)."""
+        t_start = time.perf_counter()
+        bad = self._invalid(theta0, r_ef, horizon, base_pose0, dtheta0)
+        if bad is not None:
+            return bad
+        p = self.parameters(theta0, r_ef, horizon, base_pose0, dtheta0, grasp_velocity,
+                            grasp_axis)
+        theta0 = p[self.par["theta0"]]
+        if not horizon > 0:
+            return OCPResult("infeasible", f"horizon t_f - t0 = {horizon} s is not positive")
+        if np.any(theta0 < self.lower - 1e-9) or np.any(theta0 > self.upper + 1e-9):
+            return OCPResult("infeasible", f"initial joint angles {theta0} outside the joint limits")
+        warm_ok = isinstance(guess, OCPResult) and guess.ok
+        if check_reach or theta_f_guess is None and not warm_ok:
+            com = self._com(p)
+            quat_pred = guess.q[-1, 3:7] if warm_ok else p[self.par["pose0"]][3:7]
+            ref = guess.theta[-1] if warm_ok else theta_f_guess
+            ref = ref if ref is not None else theta0
+            ik = self.kin.nearest_fixed_com(r_ef, quat_pred, com, ref)
+            if ik is None:
+                return OCPResult("out_of_reach", f"grasp point {np.asarray(r_ef)[:3]} m is outside "
+                                 "the reach of the arm (no IK solution inside the joint limits with "
+                                 "the system COM fixed at the predicted base attitude)",
+                                 solve_time=time.perf_counter() - t_start)
+            if theta_f_guess is None:
+                theta_f_guess = ik.theta
+        args: dict[str, Any] = {"p": p, "lbx": self.lbx, "ubx": self.ubx, "lbg": self.lbg,
+                                "ubg": self.ubg}
+        warm = isinstance(guess, OCPResult) and guess.w is not None
+        if warm:
+            args.update(x0=guess.w, lam_x0=guess.lam_x, lam_g0=guess.lam_g)
+        elif isinstance(guess, np.ndarray):
+            args["x0"] = guess
+        else:
+            args["x0"] = self.initial_guess(theta0, theta_f_guess, horizon,
+                                            p[self.par["dtheta0"]])
+        solver = self._solver(warm)
+        sol = solver(**args)
+        res = self._result(sol, solver.stats(), p, horizon)
+        res.solve_time = time.perf_counter() - t_start
+        return res
+
+    def _result(self, sol: dict, stats: dict, p: np.ndarray, horizon: float) -> OCPResult:
+        K = self.K
+        wv = np.asarray(sol["x"]).ravel()
+        z = self.knot.split(wv.reshape(K, self.nz).T)
+        quat0 = p[self.par["pose0"]][3:7]
+        sig = z["sigma"].T
+        quat = quat_mul_np(quat0[None, :], np.array([mrp_to_quat(s) for s in sig]))
+        R = [quat_to_rot_np(qk) for qk in quat]
+        rc = self._com(p)
+        g = np.asarray(self.dyn.f_com.map(K)(np.vstack([np.zeros((3, K)), quat.T, z["theta"]]))).T
+        pos = rc[None, :] - g
+        vt_b = np.asarray(self.f_vt.map(K)(z["theta"], z["w"], z["dtheta"])).T
+        w_b, dw_b = z["w"].T, z["dw"].T
+        vt = np.array([R[k] @ vt_b[k] for k in range(K)])
+        w = np.array([R[k] @ w_b[k] for k in range(K)])
+        dw = np.array([R[k] @ dw_b[k] for k in range(K)])
+        q = np.column_stack([pos, quat, z["theta"].T])
+        v = np.column_stack([vt, w, z["dtheta"].T])
+        dv = np.column_stack([np.zeros((K, 3)), dw, z["ddtheta"].T])  # base accel. not computed
+        tau_r = dw_b @ self.I0.T + np.cross(w_b, w_b @ self.I0.T)
+        status, reason, iters, txt = self._classify(sol, stats, wv, horizon)
+        res = OCPResult(status=status, reason=reason, t=np.linspace(0.0, horizon, K), q=q, v=v,
+                        dv=dv, tau=z["tau"].T, tau_r=tau_r, cost=float(sol["f"]),
+                        iterations=iters, ipopt_status=txt, w=wv,
+                        lam_x=np.asarray(sol["lam_x"]).ravel(),
+                        lam_g=np.asarray(sol["lam_g"]).ravel(), nbq=7)
+        return res
+
+    def solve_branches(self, theta0: np.ndarray, r_ef: np.ndarray, horizon: float,
+                       base_pose0: np.ndarray | None = None, dtheta0: np.ndarray | None = None,
+                       **kw: Any) -> tuple[OCPResult, list[OCPResult]]:
+        """Cold solves from up to ``max_branches`` IK solutions of the final position (system COM
+        fixed, attitude of t0; a redundant arm has a continuum: the solutions nearest theta0 and
+        the most distinct ones are tried); keeps the feasible solution of least cost."""
+        t_start = time.perf_counter()
+        bad = self._invalid(theta0, r_ef, horizon, base_pose0, dtheta0)
+        if bad is not None:
+            return bad, []
+        p = self.parameters(theta0, r_ef, horizon, base_pose0, dtheta0)
+        th0 = p[self.par["theta0"]]
+        branches = self.kin.ik_fixed_com(r_ef, p[self.par["pose0"]][3:7], self._com(p),
+                                         reference=th0)
+        if not branches:
+            return OCPResult("out_of_reach", f"grasp point {np.asarray(r_ef)[:3]} m is outside the "
+                             "reach of the arm (no IK solution inside the joint limits with the "
+                             "system COM fixed)", solve_time=time.perf_counter() - t_start), []
+        chosen = [branches[0]]
+        for _ in branches[1:]:  # farthest-point selection among the rest
+            if len(chosen) >= self.spatial.max_branches:
+                break
+            far = max(branches, key=lambda b: min(np.linalg.norm(b.theta - c.theta)
+                                                  for c in chosen))
+            if min(np.linalg.norm(far.theta - c.theta) for c in chosen) < 1e-3:
+                break
+            chosen.append(far)
+        results = []
+        for i, br in enumerate(chosen):
+            r = self.solve(theta0, r_ef, horizon, base_pose0, dtheta0, theta_f_guess=br.theta,
+                           check_reach=False, **kw)
+            r.branch = i
+            results.append(r)
+        ok = [r for r in results if r.ok]
+        total = time.perf_counter() - t_start
+        if ok:
+            return replace(min(ok, key=lambda r: r.cost), solve_time=total), results
+        reasons = "; ".join(f"branch {r.branch}: {r.reason}" for r in results)
+        return replace(results[0], reason=reasons, solve_time=total), results
+
+
+def _quat_to_rot(q: Any) -> Any:
+    from .dynamics import quat_to_rot
+
+    return quat_to_rot(q / ca.norm_2(q))

@@ -1,0 +1,218 @@
+"""Spatial (free 6-DOF root) minimum-reaction-torque OCP, checked against independent references:
+Pinocchio re-simulation (free-flyer, ABA, the planned torques, base unactuated, no gravity), the
+reaction wrench of the full model, and the planar optimum of the paper's arm on a free base."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from capture_planner.core.config import load_scenario
+from capture_planner.core.dynamics import dynamics_from_scenario
+from capture_planner.core.ocp import CaptureOCP, OCPSettings, ocp_from_scenario
+from capture_planner.core.ocp_spatial import SpatialCaptureOCP, SpatialSettings, quat_to_rot_np
+from capture_planner.core.sampling import attitude_change, evaluate_trajectory
+
+ROOT = Path(__file__).resolve().parents[1]
+SERVICER = ROOT / "config" / "servicer_7dof.yaml"
+PAPER = ROOT / "config" / "paper_table1.yaml"
+PAPER_FREE = ROOT / "config" / "paper_table1_free_base.yaml"
+T_F = 5.0
+OFFSET = np.array([0.25, 0.15, 0.2])  # grasp point relative to the initial tip [m]
+
+
+@pytest.fixture(scope="module")
+def servicer():
+    s = load_scenario(SERVICER)
+    return s, dynamics_from_scenario(s)
+
+
+@pytest.fixture(scope="module")
+def ocp(servicer):
+    _, d = servicer
+    return SpatialCaptureOCP(d, OCPSettings(intervals=8, tolerance=1e-8))
+
+
+@pytest.fixture(scope="module")
+def start(servicer, ocp):
+    s, _ = servicer
+    th0 = np.asarray(s["initial.joint_positions"], float)
+    pose0 = np.r_[0.1, -0.2, 0.05, 0.0, 0.0, np.sin(0.15), np.cos(0.15)]  # a turned base
+    r_ef = ocp.kin.position_fixed_base(th0, pose0) + OFFSET
+    return th0, pose0, r_ef
+
+
+@pytest.fixture(scope="module")
+def nominal(ocp, start):
+    th0, pose0, r_ef = start
+    best, _ = ocp.solve_branches(th0, r_ef, T_F, pose0)
+    assert best.ok, best.reason
+    return best
+
+
+def pin_model(scenario, d):
+    """Pinocchio free-flyer model of the scenario's URDF, base inertial as the scenario says."""
+    pm = pin.buildModelFromUrdf(str(scenario.resolve_path(scenario["scenario.urdf"])),
+                                pin.JointModelFreeFlyer())
+    pm.gravity = pin.Motion.Zero()
+    base = d.model.bodies[0].inertial
+    pm.inertias[1] = pin.Inertia(base.mass, np.asarray(base.com, float),
+                                 np.asarray(base.inertia, float))
+    return pm
+
+
+@pytest.fixture(scope="module")
+def paper_free():
+    """The paper's arm on a free base, N = 20 (as the planar tests), a turned and shifted base."""
+    s = load_scenario(PAPER_FREE)
+    d = dynamics_from_scenario(s)
+    ocp = SpatialCaptureOCP(d, OCPSettings(intervals=20, tolerance=1e-9))
+    th0 = np.asarray(s["initial.joint_positions"], float)
+    pose0 = np.r_[0.3, -0.1, 0.2, 0.0, 0.0, np.sin(0.2), np.cos(0.2)]
+    r_ef = ocp.kin.position_fixed_base(np.array([0.615, -0.326]), pose0)
+    best, _ = ocp.solve_branches(th0, r_ef, 4.0, pose0)
+    assert best.ok, best.reason
+    return s, d, ocp, th0, pose0, r_ef, best
+
+
+def pin_resimulate(pm, d, t, tau, q0, v0, dt=1e-3):
+    """RK4 on the Lie group with Pinocchio's ABA: base unactuated, joint torques linear in t.
+    q0, v0 in our coordinates (world-axis base twist); returns Pinocchio's final (q, v)."""
+    R = quat_to_rot_np(q0[3:7])
+    q = np.r_[q0[:7], q0[7:]]
+    v = np.r_[R.T @ v0[:3], R.T @ v0[3:6], v0[6:]]
+
+    def acc(qq, vv, tt):
+        u = np.r_[np.zeros(6), [np.interp(tt, t, tau[:, j]) for j in range(tau.shape[1])]]
+        return pin.aba(pm, pm.createData(), qq, vv, u)
+
+    n = int(round(t[-1] / dt))
+    h = t[-1] / n
+    for k in range(n):
+        tk = k * h
+        k1v, k1a = v, acc(q, v, tk)
+        q2 = pin.integrate(pm, q, h / 2 * k1v)
+        k2v = v + h / 2 * k1a
+        k2a = acc(q2, k2v, tk + h / 2)
+        q3 = pin.integrate(pm, q, h / 2 * k2v)
+        k3v = v + h / 2 * k2a
+        k3a = acc(q3, k3v, tk + h / 2)
+        q4 = pin.integrate(pm, q, h * k3v)
+        k4v = v + h * k3a
+        k4a = acc(q4, k4v, tk + h)
+        q = pin.integrate(pm, q, h / 6 * (k1v + 2 * k2v + 2 * k3v + k4v))
+        v = v + h / 6 * (k1a + 2 * k2a + 2 * k3a + k4a)
+    return q, v
+
+
+def tip_state(pm, q, v):
+    data = pm.createData()
+    pin.forwardKinematics(pm, data, q, v)
+    pin.updateFramePlacements(pm, data)
+    fid = pm.getFrameId("end_effector")
+    vel = pin.getFrameVelocity(pm, data, fid, pin.LOCAL_WORLD_ALIGNED)
+    hg = pin.computeCentroidalMomentum(pm, data, q, v)
+    return data.oMf[fid].translation.copy(), vel.linear.copy(), np.r_[hg.linear, hg.angular]
+
+
+def test_path_constraints_are_rotation_invariant(ocp):
+    assert ocp.invariant
+
+
+def test_reaction_torque_is_the_base_euler_equation(servicer, ocp, nominal):
+    """tau_r of the cost (I0 dw + w x I0 w, base axes) equals the moment the arm exerts on the base
+    about its COM from the full model (reaction_wrench_expr, world axes) along the plan."""
+    _, d = servicer
+    for k in range(0, ocp.K, 3):
+        q, v = nominal.q[k], nominal.v[k]
+        dv = np.asarray(d.f_forward_dynamics(q, v, nominal.tau[k])).ravel()
+        w_com, _ = d.f_reaction_wrench(q, v, dv)
+        R = quat_to_rot_np(q[3:7])
+        assert np.allclose(np.asarray(w_com).ravel()[3:], R @ nominal.tau_r[k], atol=1e-6)
+
+
+def check_resimulation(s, d, plan, th0, pose0, r_ef, v_ef=None, miss=2e-3):
+    pm = pin_model(s, d)
+    q, v = pin_resimulate(pm, d, plan.t, plan.tau, np.r_[pose0, th0],
+                          d.state(th0, None, pose0)[d.nq:])
+    r_e, v_e, h = tip_state(pm, q, v)
+    assert np.linalg.norm(r_e - r_ef) < miss
+    assert np.allclose(h, 0.0, atol=1e-6)  # momentum stays zero
+    m = d.model
+    assert np.all(plan.theta >= m.lower - 1e-7) and np.all(plan.theta <= m.upper + 1e-7)
+    assert np.all(np.abs(plan.tau) <= m.effort * (1 + 1e-7) + 1e-7)
+    assert np.all(np.abs(plan.theta_dot) <= m.velocity_limit * (1 + 1e-7) + 1e-7)
+    return q, v_e
+
+
+def test_spatial_plan_resimulated_on_pinocchio(paper_free):
+    """The planned torques on Pinocchio's free-flyer model (base turned and shifted at t0): tip
+    within 2 mm of the grasp point and at rest at t_f, momentum stays zero, limits hold, and the
+    planned base attitude is the one Pinocchio's base reaches."""
+    s, d, ocp, th0, pose0, r_ef, plan = paper_free
+    q, v_e = check_resimulation(s, d, plan, th0, pose0, r_ef)
+    assert np.linalg.norm(v_e) < 2e-3
+    qa = q[3:7] / np.linalg.norm(q[3:7])
+    assert 2 * np.arccos(min(1.0, abs(float(qa @ plan.q[-1, 3:7])))) < 1e-4
+    assert np.max(attitude_change(plan.base_pose)) > 1e-2  # the base does turn
+
+
+def test_servicer_plan_resimulated_on_pinocchio(servicer, start, nominal):
+    """7 joints on the 6-DOF base: momentum zero and limits hold exactly; the open-loop tip miss
+    is limited by the mesh (N = 8 here: the light wrist joints amplify the torque interpolation
+    error; measured 53 mm at N = 8, 22 mm at N = 16)."""
+    s, d = servicer
+    th0, pose0, r_ef = start
+    check_resimulation(s, d, nominal, th0, pose0, r_ef, miss=0.08)
+
+
+def test_match_mode_ends_at_the_grasp_velocity(paper_free):
+    """planner.terminal = match: re-simulated on Pinocchio the tip ends at the grasp point with the
+    grasp point's velocity (within 1 cm/s)."""
+    s, d, _, th0, pose0, r_ef, nominal = paper_free
+    ocp = SpatialCaptureOCP(d, OCPSettings(intervals=20, tolerance=1e-9),
+                            spatial=SpatialSettings(terminal="match"))
+    v_ef = quat_to_rot_np(pose0[3:7]) @ np.array([0.03, -0.02, 0.0])
+    r = ocp.solve(th0, r_ef, 4.0, pose0, guess=nominal.w, grasp_velocity=v_ef)
+    assert r.ok, r.reason
+    _, v_e = check_resimulation(s, d, r, th0, pose0, r_ef)
+    assert np.linalg.norm(v_e - v_ef) < 1e-2
+    assert np.linalg.norm(v_e - v_ef) < 0.2 * np.linalg.norm(v_ef)
+
+
+def test_expected_trajectory_evaluation_in_3d_reproduces_the_plan(ocp, start, nominal):
+    """The 3-D base attitude integrated from zero momentum along the plan's joint path (used for
+    the expected trajectory x*) and the inverse-dynamics torques equal the OCP's collocated ones."""
+    _, pose0, r_ef = start
+    ev = evaluate_trajectory(ocp, nominal.t, nominal.theta, nominal.theta_dot,
+                             nominal.theta_ddot, pose0)
+    assert ev.base_pose.shape == (ocp.K, 7)
+    dq = np.abs(np.sum(ev.base_pose[:, 3:7] * nominal.q[:, 3:7], axis=1))
+    assert np.max(2 * np.arccos(np.clip(dq, 0, 1))) < 2e-4
+    assert np.allclose(ev.base_pose[:, :3], nominal.q[:, :3], atol=1e-4)
+    assert np.allclose(ev.tau, nominal.tau, atol=2e-2 * np.max(np.abs(nominal.tau)))
+    assert ev.cost == pytest.approx(nominal.cost, rel=2e-2)
+    assert np.linalg.norm(ev.end_effector[-1] - r_ef) < 1e-3
+
+
+def test_free_base_paper_case_equals_the_planar_optimum():
+    """The paper's arm (Table 1, I0 = 25) on a free 6-DOF base: the spatial transcription gives the
+    planar plan (J and max attitude change within 0.5 %, theta(t_f) within 0.01 rad)."""
+    sp, sf = load_scenario(PAPER), load_scenario(PAPER_FREE)
+    dp, df = dynamics_from_scenario(sp), dynamics_from_scenario(sf)
+    planar = ocp_from_scenario(sp, dp)
+    spatial = ocp_from_scenario(sf, df)
+    assert isinstance(planar, CaptureOCP) and isinstance(spatial, SpatialCaptureOCP)
+    th0 = np.asarray(sp["initial.joint_positions"], float)
+    a, _ = planar.solve_branches(th0, np.array([2.22, 1.0]), 4.0, np.zeros(3))
+    b, _ = spatial.solve_branches(th0, np.array([2.22, 1.0, 0.0]), 4.0,
+                                  np.asarray(sf["initial.base_pose"], float))
+    assert a.ok and b.ok, (a.reason, b.reason)
+    assert b.cost == pytest.approx(a.cost, rel=5e-3)
+    att_a = np.max(attitude_change(a.base_pose))
+    att_b = np.max(attitude_change(b.base_pose))
+    assert att_b == pytest.approx(att_a, rel=5e-3)
+    assert np.allclose(b.theta[-1], a.theta[-1], atol=1e-2)
