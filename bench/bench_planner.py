@@ -13,12 +13,19 @@ assertions).
    (including the inverse dynamics / base path of x* and the process-pool round trips).
    Goal <= 0.5 s.
 Every figure is printed with its ratio to the goal and to the paper's 73 min for 1000 samples (per
-solve: 73 min / 1000).  The machine is shared: figures scatter +-25-50 %, compare medians.
+solve: 73 min / 1000).
+
+``--spatial [config]``: the free-root planner (default the 7-joint servicer): construction of
+both solvers (goal <= 5 s), cold solve over the IK branches (<= 1 s), warm solves over 2 cm /
+0.01 rad perturbations (<= 50 ms), the 13-point sigma plan on 2 workers (<= 1 s) and with
+``--mh`` the 1000-sample MH plan (<= 30 s).
+The machine is shared: figures scatter +-25-50 %, compare medians.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import time
 from pathlib import Path
 
@@ -39,15 +46,84 @@ GOAL_BEST_S = 0.5
 def line(label: str, median: float, goal: float, paper: float, extra: str = "",
          accurate: bool = True) -> None:
     met = "MET" if median <= goal and accurate else "NOT MET"
+    ref = f"  paper {paper:g} s / this = {paper / median:8.0f}x" if math.isfinite(paper) else ""
     print(f"   {label:28s} median {median:8.4f} s  goal {goal:g} s ({median / goal:5.2f} of goal, "
-          f"{met})  paper {paper:g} s / this = {paper / median:8.0f}x{extra}")
+          f"{met}){ref}{extra}")
+
+
+GOAL_SPATIAL_WARM_S = 0.050
+GOAL_SPATIAL_COLD_S = 1.0
+GOAL_SPATIAL_BUILD_S = 5.0
+GOAL_SPATIAL_SIGMA_S = 1.0
+GOAL_SPATIAL_MH_S = 30.0
+
+
+def spatial(config: str, repeat: int, warm_solves: int, mh: bool) -> int:
+    """The 7-joint servicer on its 6-DOF base (planner.intervals of the config)."""
+    from capture_planner.core.ocp import ocp_from_scenario
+
+    s = load_scenario(config)
+    d = dynamics_from_scenario(s)
+    t = time.perf_counter()
+    ocp = ocp_from_scenario(s, d)
+    ocp._solver(False)
+    ocp._solver(True)
+    build = time.perf_counter() - t
+    print(f"spatial {s.name}: {d.n} joints, N = {ocp.N}, tol {ocp.settings.tolerance:g}")
+    line("construction (both solvers)", build, GOAL_SPATIAL_BUILD_S, math.nan)
+    theta0 = np.asarray(s["initial.joint_positions"], float)
+    pose0 = np.asarray(s["initial.base_pose"], float)
+    r_ef = ocp.kin.position_fixed_base(theta0, pose0) + np.array([0.25, 0.15, 0.2])
+    t_f = 5.0
+    colds = []
+    for _ in range(repeat):
+        nominal, results = ocp.solve_branches(theta0, r_ef, t_f, pose0)
+        colds.append(nominal.solve_time)
+    line("cold (all branches)", float(np.median(colds)), GOAL_SPATIAL_COLD_S, math.nan,
+         f"\n      {len(results)} branches, iterations {[r.iterations for r in results]}, "
+         f"J = {nominal.cost:.3e}")
+    rng = np.random.default_rng(0)
+    times, iters, n_ok = [], [], 0
+    for _ in range(warm_solves):
+        r = ocp.solve(theta0 + rng.normal(0, 0.01, d.n), r_ef + rng.normal(0, 0.02, 3), t_f,
+                      pose0, guess=nominal)
+        if r.ok:
+            n_ok += 1
+            times.append(r.solve_time)
+            iters.append(r.iterations)
+    line("warm solve", float(np.median(times)), GOAL_SPATIAL_WARM_S, math.nan,
+         f"\n      iterations median {np.median(iters):.0f} max {max(iters)}, {n_ok} feasible "
+         f"of {warm_solves}")
+    r_e0 = ocp.kin.position_fixed_base(theta0, pose0)
+    dist = BoundaryDistribution.create(r_e0, r_ef, s["planner.sigma_initial"],
+                                       s["planner.sigma_final"], 3)
+    with SampleSolver(ocp, workers=2) as solver:
+        solver._ensure_pool()
+        sig = [stochastic_plan(ocp, nominal, dist, theta0, pose0, t_f, "sigma", 1, solver=solver)
+               for _ in range(repeat)]
+        line("sigma 13 points", float(np.median([x.wall_time for x in sig])),
+             GOAL_SPATIAL_SIGMA_S, math.nan, f"\n      {sig[0].expected.n_failed} failed")
+        if mh:
+            m = [stochastic_plan(ocp, nominal, dist, theta0, pose0, t_f, "mh", 1000, seed=1,
+                                 solver=solver)]
+            line("MH 1000", m[0].wall_time, GOAL_SPATIAL_MH_S, math.nan,
+                 f"\n      {m[0].solves} distinct solves, {m[0].expected.n_failed} failed")
+        else:
+            print("   MH 1000: not run (--mh)")
+    return 0
 
 
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("config", nargs="?", default=str(ROOT / "config" / "paper_cube_base.yaml"))
     ap.add_argument("--repeat", type=int, default=3, help="runs per sampled plan (median)")
+    ap.add_argument("--spatial", nargs="?", const=str(ROOT / "config" / "servicer_7dof.yaml"),
+                    default=None, help="bench the free-root planner on this config instead")
+    ap.add_argument("--warm-solves", type=int, default=20, help="spatial: warm solves")
+    ap.add_argument("--mh", action="store_true", help="spatial: also the 1000-sample MH plan")
     a = ap.parse_args()
+    if a.spatial:
+        return spatial(a.spatial, a.repeat, a.warm_solves, a.mh)
     s = load_scenario(a.config)
     d = dynamics_from_scenario(s)
     t = time.perf_counter()

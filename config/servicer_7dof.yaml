@@ -24,7 +24,7 @@
       lead_time: 4.0
       horizon: 20.0
     planner:
-      contact_window: 2.0       # the wrist nears the box in the last 2 s of the approach to the grasp face
+      contact_window: 3.0       # the wrist nears the box in the last 3 s of the approach to the grasp face
       intervals: 12             # 7 joints, 6-DOF base: per-iteration cost grows with N (bench/bench_planner.py)
       tolerance: 1.0e-6
       sigma_initial: [0.02, 0.02, 0.02]

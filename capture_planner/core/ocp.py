@@ -50,6 +50,7 @@ import numpy as np
 from .config import Scenario
 from .dynamics import FreeFloatingDynamics
 from .kinematics import ArmKinematics
+from .layout import Layout
 from .numeric import FastFunction
 
 
@@ -133,6 +134,7 @@ class IpoptOCP:
 
     settings: OCPSettings
     nlp: dict[str, Any]
+    cse_derivatives: bool = True  # CSE pays for the planar graph, costs minutes on a 7-joint one
     _solvers: dict[bool, Any]
     _deriv: dict[str, ca.Function] | None
 
@@ -175,7 +177,7 @@ class IpoptOCP:
                               ("grad_f", "nlp_grad_f")):
                 f = base.get_function(name)
                 args = [ca.SX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
-                res = [ca.cse(r) for r in f.call(args)]
+                res = [ca.cse(r) if self.cse_derivatives else r for r in f.call(args)]
                 out[key] = ca.Function(name, args, res, f.name_in(), f.name_out())
             self._deriv = out
         return self._deriv
@@ -255,6 +257,11 @@ class CaptureOCP(IpoptOCP):
         self.K = 2 * self.N + 1
         self.lower, self.upper, self.effort = m.lower, m.upper, m.effort
         self.I0 = float(m.bodies[0].inertial.inertia[2, 2])
+        n = self.n
+        # named layouts: per knot (decision vector = knots in order) and the parameter vector
+        self.knot = Layout(yaw=1, theta=n, w=1, dtheta=n, alpha=1, ddtheta=n, tau=n)
+        self.par = Layout(theta0=n, dtheta0=n, pose0=3, r_ef=2, horizon=1)
+        self.nz = self.knot.size
         self._build_reduced()
         self._build_nlp()
         self._solvers: dict[bool, Any] = {}
@@ -320,17 +327,14 @@ class CaptureOCP(IpoptOCP):
     # ------------------------------------------------------------------ NLP
     def _build_nlp(self) -> None:
         n, N, K = self.n, self.N, self.K
-        nz = 4 * n + 3  # per knot: yaw, theta, w, dtheta, alpha, ddtheta, tau
-        self.nz = nz
-        Z = ca.SX.sym("Z", nz, K)
-        yaw, th = Z[0, :], Z[1:1 + n, :]
-        w, dth = Z[1 + n, :], Z[2 + n:2 + 2 * n, :]
-        alpha, ddth = Z[2 + 2 * n, :], Z[3 + 2 * n:3 + 3 * n, :]
-        tau = Z[3 + 3 * n:, :]
+        Z = ca.SX.sym("Z", self.nz, K)
+        z = self.knot.split(Z)
+        yaw, th, w, dth = z["yaw"], z["theta"], z["w"], z["dtheta"]
+        alpha, ddth, tau = z["alpha"], z["ddtheta"], z["tau"]
         # parameters: theta0, dtheta0, base pose at t0 [x, y, yaw], r_ef [x, y], horizon T
-        P = ca.SX.sym("P", 2 * n + 6)
-        th0, dth0 = P[0:n], P[n:2 * n]
-        pose0, ref, T = P[2 * n:2 * n + 3], P[2 * n + 3:2 * n + 5], P[2 * n + 5]
+        P = ca.SX.sym("P", self.par.size)
+        p = self.par.split(P)
+        th0, dth0, pose0, ref, T = p["theta0"], p["dtheta0"], p["pose0"], p["r_ef"], p["horizon"]
         self.np_ = P.shape[0]
         h = T / N
         rc = self.dyn.f_com(ca.vertcat(pose0, th0))
@@ -366,12 +370,8 @@ class CaptureOCP(IpoptOCP):
         self.nlp = {"x": ca.vec(Z), "p": P, "f": J, "g": G}
         self.ng = G.shape[0]
         # variable bounds
-        lb = -np.inf * np.ones((nz, K))
-        ub = np.inf * np.ones((nz, K))
-        lb[1:1 + n, :] = self.lower[:, None]
-        ub[1:1 + n, :] = self.upper[:, None]
-        lb[3 + 3 * n:, :] = -self.effort[:, None]
-        ub[3 + 3 * n:, :] = self.effort[:, None]
+        lb = self.knot.full(-np.inf, K, theta=self.lower, tau=-self.effort)
+        ub = self.knot.full(np.inf, K, theta=self.upper, tau=self.effort)
         self.lbx = lb.T.ravel()  # ca.vec is column major: knot-major layout
         self.ubx = ub.T.ravel()
         self.f_tau_r = lambda a: self.I0 * a
@@ -399,7 +399,8 @@ class CaptureOCP(IpoptOCP):
             ddth = ddb[k] * dthf + ddc[k] * v0
             w = float(self.f_w(yaw0, th, dth))
             Q = np.asarray(self.f_dyn(yaw0, th, w, dth, np.r_[0.0, ddth])).ravel()
-            Z[:, k] = np.r_[yaw0, th, w, dth, 0.0, ddth, np.clip(Q[1:], -self.effort, self.effort)]
+            Z[:, k] = self.knot.stack(yaw=[yaw0], theta=th, w=[w], dtheta=dth, alpha=[0.0],
+                                      ddtheta=ddth, tau=np.clip(Q[1:], -self.effort, self.effort))
         return Z.T.ravel()
 
     # ------------------------------------------------------------------ solve
@@ -408,7 +409,8 @@ class CaptureOCP(IpoptOCP):
                    dtheta0: np.ndarray | None = None) -> np.ndarray:
         pose0 = np.zeros(3) if base_pose0 is None or len(base_pose0) == 0 else np.asarray(base_pose0)
         dth0 = np.zeros(self.n) if dtheta0 is None else np.asarray(dtheta0, float)
-        return np.r_[np.asarray(theta0, float), dth0, pose0, np.asarray(r_ef, float)[:2], horizon]
+        return self.par.stack(theta0=np.asarray(theta0, float), dtheta0=dth0, pose0=pose0,
+                              r_ef=np.asarray(r_ef, float)[:2], horizon=[horizon])
 
     def solve(self, theta0: np.ndarray, r_ef: np.ndarray, horizon: float,
               base_pose0: np.ndarray | None = None, dtheta0: np.ndarray | None = None,
@@ -421,18 +423,19 @@ class CaptureOCP(IpoptOCP):
         if bad is not None:
             return bad
         p = self.parameters(theta0, r_ef, horizon, base_pose0, dtheta0)
-        theta0 = p[:self.n]
+        pv = self.par.split(p)
+        theta0 = pv["theta0"]
         if not horizon > 0:
             return OCPResult("infeasible", f"horizon t_f - t0 = {horizon} s is not positive")
         if np.any(theta0 < self.lower - 1e-9) or np.any(theta0 > self.upper + 1e-9):
             return OCPResult("infeasible", f"initial joint angles {theta0} outside the joint limits")
         if check_reach or theta_f_guess is None and not isinstance(guess, OCPResult):
             # IK at the predicted base pose at t_f: attitude of the guess (else of t0) +- margin
-            com = np.asarray(self.dyn.f_com(np.r_[p[2 * self.n:2 * self.n + 3], theta0])).ravel()
+            com = np.asarray(self.dyn.f_com(np.r_[pv["pose0"], theta0])).ravel()
             warm_ok = isinstance(guess, OCPResult) and guess.ok
             ref = guess.theta[-1] if warm_ok else theta_f_guess
             ref = ref if ref is not None else theta0
-            yaw_pred = float(guess.q[-1, 2]) if warm_ok else float(p[2 * self.n + 2])
+            yaw_pred = float(guess.q[-1, 2]) if warm_ok else float(pv["pose0"][2])
             dy = self.settings.reach_attitude_margin
             ik = None
             for att in (yaw_pred, yaw_pred - dy, yaw_pred + dy):
@@ -454,8 +457,8 @@ class CaptureOCP(IpoptOCP):
         elif isinstance(guess, np.ndarray):
             args["x0"] = guess
         else:
-            args["x0"] = self.initial_guess(theta0, theta_f_guess, horizon, p[2 * self.n + 2],
-                                            p[self.n:2 * self.n])
+            args["x0"] = self.initial_guess(theta0, theta_f_guess, horizon, pv["pose0"][2],
+                                            pv["dtheta0"])
         solver = self._solver(warm)
         sol = solver(**args)
         stats = solver.stats()
@@ -475,13 +478,14 @@ class CaptureOCP(IpoptOCP):
         return fs
 
     def _result(self, sol: dict, stats: dict, p: np.ndarray, horizon: float) -> OCPResult:
-        n, K = self.n, self.K
+        K = self.K
         wv = np.asarray(sol["x"]).ravel()
-        Z = wv.reshape(K, self.nz).T
-        yaw, th, w = Z[0], Z[1:1 + n], Z[1 + n]
-        dth, alpha, ddth, tau = Z[2 + n:2 + 2 * n], Z[2 + 2 * n], Z[3 + 2 * n:3 + 3 * n], Z[3 + 3 * n:]
+        z = self.knot.split(wv.reshape(K, self.nz).T)
+        yaw, th, w, dth = z["yaw"][0], z["theta"], z["w"][0], z["dtheta"]
+        alpha, ddth, tau = z["alpha"][0], z["ddtheta"], z["tau"]
+        pv = self.par.split(p)
         f_com, f_com_k, f_vt_k = self._fast_maps()
-        rc = f_com(np.r_[p[2 * n:2 * n + 3], p[:n]])[0].ravel()
+        rc = f_com(np.r_[pv["pose0"], pv["theta0"]])[0].ravel()
         g_com = f_com_k(np.vstack([np.zeros((2, K)), yaw, th]))[0].T
         base_xy = rc[None, :2] - g_com[:, :2]
         vt = f_vt_k(yaw, th, w, dth)[0].T
@@ -505,9 +509,9 @@ class CaptureOCP(IpoptOCP):
         bad = self._invalid(theta0, r_ef, horizon, base_pose0, dtheta0)
         if bad is not None:
             return bad, []
-        p = self.parameters(theta0, r_ef, horizon, base_pose0, dtheta0)
-        com = np.asarray(self.dyn.f_com(np.r_[p[2 * self.n:2 * self.n + 3], p[:self.n]])).ravel()
-        branches = self.kin.ik_fixed_com(r_ef, p[2 * self.n + 2], com, reference=p[:self.n])
+        pv = self.par.split(self.parameters(theta0, r_ef, horizon, base_pose0, dtheta0))
+        com = np.asarray(self.dyn.f_com(np.r_[pv["pose0"], pv["theta0"]])).ravel()
+        branches = self.kin.ik_fixed_com(r_ef, pv["pose0"][2], com, reference=pv["theta0"])
         if not branches:
             return OCPResult("out_of_reach", f"grasp point {np.asarray(r_ef)[:2]} m is outside the "
                              "reach of the arm (no IK solution inside the joint limits with the "

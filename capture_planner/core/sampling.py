@@ -245,6 +245,14 @@ def solve_sample(ocp: CaptureOCP, prob: SampleProblem, index: int, point: np.nda
                               empty, empty, 0, time.perf_counter() - t0)
     res = ocp.solve(ik.theta, rf, prob.horizon, prob.base_pose0, prob.theta_dot0,
                     guess=prob.nominal, **prob.solve_kw)
+    if res.status == "failed" or res.status == "infeasible" and not ocp.dyn.model.planar:
+        # free root: a warm start that stalls is retried cold towards the nominal's final joint
+        # angles (the redundant arm's IK of a sample can move the null-space configuration)
+        cold = ocp.solve(ik.theta, rf, prob.horizon, prob.base_pose0, prob.theta_dot0,
+                         theta_f_guess=prob.nominal.theta[-1], check_reach=False,
+                         **prob.solve_kw)
+        if cold.ok:
+            res = cold
     if not res.ok:
         return SampleSolution(index, res.status, res.reason, math.inf, np.zeros(0), empty, empty,
                               empty, res.iterations, time.perf_counter() - t0)
