@@ -4,7 +4,10 @@ Reads a bag written by the suite (or any bag with the suite's topics), uses mess
 (sim time) as the time axis, t = 0 at the plan's start (the paper's t0) when a trajectory was
 recorded, and saves next to the bag (or into ``--out``):
 fig5_joints.png, fig6_torques.png, fig7_base_attitude.png, fig8_base_translation.png,
-fig9_tip_xy.png, fig10_reaction_torque.png.
+fig9_tip_xy.png, fig10_reaction_torque.png; for a spatial run (the base turns about more than its
+z axis) also spatial_tip_projections.png (tip path in the x-y, x-z and y-z planes),
+spatial_base_attitude.png (rotation angle of R0(t0)^T R0(t) and its roll/pitch/yaw) and
+spatial_reaction_torque.png (the three components about the base COM).
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ class RunData:
     base_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     base_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     base_yaw: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    base_quat: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))  # [qx, qy, qz, qw]
     tip_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     tip_xyz: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     wrench_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
@@ -61,7 +65,7 @@ def read_run(bag: str | Path) -> RunData:
     if reader.truncated:
         reader = BagReader(bag, recover=True)
     run = RunData(counts=dict(reader.message_counts))
-    jt, jp, je, bt, bxy, byaw, tt, txyz, wt, wtq = ([] for _ in range(10))
+    jt, jp, je, bt, bxy, byaw, bq, tt, txyz, wt, wtq = ([] for _ in range(11))
     for m in reader.messages(topics=REPORT_TOPICS):
         msg = deserialize_message(m.data, message_class(m.type))
         if m.topic == "/joint_states":
@@ -74,6 +78,7 @@ def read_run(bag: str | Path) -> RunData:
             bt.append(od.stamp)
             bxy.append(od.position)
             byaw.append(quaternion_to_yaw(od.quaternion))
+            bq.append(list(od.quaternion))
         elif m.topic == "/end_effector/pose":
             p = msg.pose.position
             tt.append(_stamp(msg))
@@ -95,6 +100,7 @@ def read_run(bag: str | Path) -> RunData:
     run.joint_t, run.joint_pos, run.joint_eff = np.array(jt), np.array(jp), np.array(je)
     run.base_t, run.base_xy, run.base_yaw = np.array(bt), np.array(bxy).reshape(-1, 3), \
         np.unwrap(np.array(byaw)) if byaw else np.zeros(0)
+    run.base_quat = np.array(bq, float).reshape(-1, 4)
     run.tip_t, run.tip_xyz = np.array(tt), np.array(txyz).reshape(-1, 3)
     run.wrench_t, run.wrench_torque = np.array(wt), np.array(wtq).reshape(-1, 3)
     return run
@@ -108,6 +114,8 @@ def metrics(run: RunData) -> dict[str, Any]:
                                                      "relative_speed", "cos_beta", "captured")})
     if run.base_yaw.size:
         out["max_base_attitude_change"] = float(np.max(np.abs(run.base_yaw - run.base_yaw[0])))
+        if is_spatial(run):
+            out["max_base_attitude_change"] = float(np.max(relative_attitude(run.base_quat)[0]))
         out["max_base_translation"] = float(np.max(np.linalg.norm(run.base_xy - run.base_xy[0],
                                                                   axis=1)))
     if run.joint_eff.size:
@@ -118,6 +126,62 @@ def metrics(run: RunData) -> dict[str, Any]:
         out["plan_start"] = run.plan.start
         out["plan_duration"] = float(run.plan.times[-1])
     return out
+
+
+def is_spatial(run: RunData) -> bool:
+    """True when the base turns about more than the world z axis (roll or pitch in the record)."""
+    return bool(run.base_quat.size) and bool(np.max(np.abs(run.base_quat[:, :2])) > 1e-9)
+
+
+def relative_attitude(quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per row: the rotation angle [rad] of R0(t0)^T R0(t) and its roll, pitch, yaw [rad] (z-y-x)."""
+    from scipy.spatial.transform import Rotation
+
+    r = Rotation.from_quat(quat)  # scalar-last [x, y, z, w], as the messages
+    rel = r[0].inv() * r
+    return rel.magnitude(), rel.as_euler("ZYX")[:, ::-1]
+
+
+def save_spatial_figures(run: RunData, t0: float, finish: Any) -> None:
+    """Spatial figures: tip path in three projections, attitude change and roll/pitch/yaw, the
+    three reaction-torque components."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(12, 4))
+    sel = run.tip_t >= t0 - 1e-9 if run.tip_t.size else np.zeros(0, bool)
+    for ax, (i, j, a, b) in zip(axes, [(0, 1, "x", "y"), (0, 2, "x", "z"), (1, 2, "y", "z")],
+                                strict=True):
+        if run.tip_xyz.size:
+            ax.plot(run.tip_xyz[sel, i], run.tip_xyz[sel, j], label="end-effector path")
+            ax.plot(run.tip_xyz[sel][0, i], run.tip_xyz[sel][0, j], "go", label="start")
+        if run.prediction is not None:
+            ax.plot(run.prediction.position[i], run.prediction.position[j], "r*", ms=12,
+                    label="predicted grasp point")
+        ax.set(xlabel=f"{a} [m]", ylabel=f"{b} [m]")
+        ax.axis("equal")
+        ax.grid(True)
+    axes[0].legend(fontsize=8)
+    finish(fig, "spatial_tip_projections.png", "End-effector path (three projections)")
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    if run.base_quat.size:
+        angle, rpy = relative_attitude(run.base_quat)
+        ax.plot(run.base_t - t0, angle, "k", label="rotation angle of R0(t0)^T R0(t)")
+        for k, name in enumerate(("roll", "pitch", "yaw")):
+            ax.plot(run.base_t - t0, rpy[:, k], label=name)
+    ax.set(xlabel="t - t0 [s]", ylabel="base attitude change [rad]")
+    ax.grid(True)
+    ax.legend(fontsize=8)
+    finish(fig, "spatial_base_attitude.png", "Attitude change of the base (3-D)")
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    if run.wrench_torque.size:
+        for k, name in enumerate("xyz"):
+            ax.plot(run.wrench_t - t0, run.wrench_torque[:, k], label=f"tau_br,{name}")
+    ax.set(xlabel="t - t0 [s]", ylabel="reaction torque [N m]")
+    ax.grid(True)
+    ax.legend(fontsize=8)
+    finish(fig, "spatial_reaction_torque.png", "Reaction torque at the base COM (Eq. 13, 3-D)")
 
 
 def save_figures(run: RunData, out_dir: Path, effort_limits: list[float] | None = None) -> list[Path]:
@@ -139,7 +203,11 @@ def save_figures(run: RunData, out_dir: Path, effort_limits: list[float] | None 
 
     run = RunData(**{**run.__dict__})
     run.joint_t, run.joint_pos, run.joint_eff = window(run.joint_t, run.joint_pos, run.joint_eff)
-    run.base_t, run.base_xy, run.base_yaw = window(run.base_t, run.base_xy, run.base_yaw)
+    if run.base_quat.shape[0] == run.base_t.shape[0]:
+        run.base_t, run.base_xy, run.base_yaw, run.base_quat = window(
+            run.base_t, run.base_xy, run.base_yaw, run.base_quat)
+    else:
+        run.base_t, run.base_xy, run.base_yaw = window(run.base_t, run.base_xy, run.base_yaw)
     run.wrench_t, run.wrench_torque = window(run.wrench_t, run.wrench_torque)
 
     def finish(fig: Any, name: str, title: str) -> None:
@@ -212,6 +280,8 @@ def save_figures(run: RunData, out_dir: Path, effort_limits: list[float] | None 
     ax.set(xlabel="t - t0 [s]", ylabel="reaction torque [N m]")
     ax.grid(True)
     finish(fig, "fig10_reaction_torque.png", "Fig. 10: reaction torque at the base COM (Eq. 13)")
+    if is_spatial(run):
+        save_spatial_figures(run, t0, finish)
     return paths
 
 
