@@ -326,6 +326,16 @@ SCHEMA: tuple[Param, ...] = (
           "before its answer is used [s] (the ROS suite measures it).", check=_non_negative),
     Param("sim.replan_latency", "double", 0.05, "Headless run: sim time a replan during the "
           "approach takes [s].", check=_non_negative),
+    # --- model mismatch: the simulated world only (dispersion campaigns set them as truth) -----
+    Param("sim.joint_friction", "double_array", [], "Viscous joint friction of the true arm, "
+          "tau_f = -b dtheta, per joint [N m s/rad]; empty: none. The planner does not model it.",
+          check=_all_non_negative),
+    Param("sim.torque_noise", "double", 0.0, "Std. dev. of a white torque disturbance added to "
+          "every applied joint torque each control period [N m]; 0: none.", check=_non_negative),
+    Param("sensor.latency", "double", 0.0, "Unmodelled latency of the target pose sensor: a "
+          "measurement stamped t shows the target at t - latency [s].", check=_non_negative),
+    Param("sensor.dropout", "double", 0.0, "Probability that a target pose measurement is lost "
+          "[-].", check=lambda v: None if 0 <= v < 1 else "must be in [0, 1)"),
     # --- estimator -----------------------------------------------------------------------------
     Param("estimator.position_noise", "double", 0.02, "Measurement position std assumed [m].",
           check=_positive),

@@ -155,7 +155,20 @@ class CaptureWorld:
         n_steps = int(math.ceil((self.t0 + scenario["sim.timeout"] + 2.0) / self.dt))
         self._target_truth = propagate(self.target, self.target_props,
                                        np.arange(n_steps + 1) * self.dt)
-        self.rng = np.random.default_rng(scenario["sim.seed"] if rng_seed is None else rng_seed)
+        seed = scenario["sim.seed"] if rng_seed is None else rng_seed
+        self.rng = np.random.default_rng(seed)
+        # Model mismatch (world only): separate streams, so switching one on leaves the sensor
+        # noise of the run unchanged.
+        self.joint_friction = self._joint_friction(scenario, n)
+        self.torque_noise = float(scenario["sim.torque_noise"])
+        self.sensor_dropout = float(scenario["sensor.dropout"])
+        self.sensor_latency = float(scenario["sensor.latency"])
+        self._torque_rng = np.random.default_rng([seed, 1])
+        self._dropout_rng = np.random.default_rng([seed, 2])
+        self._target_seen = (propagate(self.target, self.target_props,
+                                       np.arange(n_steps + 1) * self.dt - self.sensor_latency)
+                             if self.sensor_latency > 0 else self._target_truth)
+        self.applied_tau = np.zeros(n)
         self.outcome: CaptureOutcome | None = None
         self.log = WorldLog(peak_torque=np.zeros(n))
         self._fd = FastFunction(d.f_forward_dynamics)
@@ -163,6 +176,18 @@ class CaptureWorld:
         self._ee = FastFunction(d.f_end_effector)
         self._com = FastFunction(d.f_com)
         self.system_com = self._com(self.x[:d.nq])[0]
+
+    @staticmethod
+    def _joint_friction(scenario: Scenario, n: int) -> np.ndarray:
+        b = np.asarray(scenario["sim.joint_friction"], float)
+        if b.size == 0:
+            return np.zeros(n)
+        if b.size == 1:
+            return np.full(n, float(b[0]))
+        if b.shape != (n,):
+            raise ValueError(f"config key 'sim.joint_friction': expected 1 or {n} values, got "
+                             f"{b.size}")
+        return b
 
     # -- commands -----------------------------------------------------------------------------
     def command(self, trajectory: JointTrajectoryCommand) -> None:
@@ -238,7 +263,7 @@ class CaptureWorld:
     def reaction_wrench(self) -> np.ndarray:
         """Wrench the arm exerts on the base about its COM (Eq. 13), world axes, planar [fx, fy,
         tz] or [f; tau], for the current state and applied torque."""
-        dv = self._fd(self.q, self.v, self.tau)[0]
+        dv = self._fd(self.q, self.v, self.applied_tau)[0]
         return self._wrench(self.q, self.v, dv)[0]
 
     def grasp_point(self) -> tuple[np.ndarray, np.ndarray]:
@@ -248,11 +273,16 @@ class CaptureWorld:
                                 s.angular_velocity[None], self.target_props.grasp_point)
         return r[0], v[0]
 
-    def measure_target(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """A noisy target pose measurement: (position, quaternion, 6x6 covariance)."""
+    def measure_target(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """A noisy target pose measurement: (position, quaternion, 6x6 covariance), or None when
+        the measurement is lost (probability ``sensor.dropout``).  With ``sensor.latency`` the
+        pose is the target's at t - latency (the stamp, t, does not say so)."""
+        if self.sensor_dropout > 0 and self._dropout_rng.random() < self.sensor_dropout:
+            return None
+        seen = self._seen_target()
         sp = self.scenario["sim.sensor_noise"]
         sa = self.scenario["sim.sensor_angle_noise"]
-        pos = self.target.position + self.rng.normal(0.0, sp, 3) * (
+        pos = seen.position + self.rng.normal(0.0, sp, 3) * (
             np.array([1, 1, 0.0]) if self.model.planar else 1.0)
         dtheta = self.rng.normal(0.0, sa, 3) * (np.array([0, 0, 1.0]) if self.model.planar else 1.0)
         angle = float(np.linalg.norm(dtheta))
@@ -260,9 +290,17 @@ class CaptureWorld:
             dq = np.r_[np.sin(angle / 2) * dtheta / angle, np.cos(angle / 2)]
         else:
             dq = np.array([0, 0, 0, 1.0])
-        quat = quat_normalize(quat_multiply(dq, self.target.orientation))
+        quat = quat_normalize(quat_multiply(dq, seen.orientation))
         cov = np.diag([sp**2] * 3 + [sa**2] * 3)
         return pos, quat, cov
+
+    def _seen_target(self) -> TargetState:
+        """The target state the sensor sees now: the truth ``sensor.latency`` seconds ago."""
+        if self.sensor_latency <= 0:
+            return self.target
+        if self._step_index < len(self._target_seen):
+            return self._target_seen.state(self._step_index)
+        return predict(self.target, self.target_props, -self.sensor_latency)
 
     # -- stepping ---------------------------------------------------------------------------------
     def control(self, t: float) -> np.ndarray:
@@ -278,10 +316,20 @@ class CaptureWorld:
         tau = ff + self.kp * (ref_p - self.theta) + self.kd * (ref_v - self.dtheta)
         return np.clip(tau, -self.effort_limit, self.effort_limit)
 
+    def applied_torque(self, tau: np.ndarray) -> np.ndarray:
+        """The torque the true joints receive for the commanded ``tau`` [N m]: minus viscous
+        friction b dtheta (``sim.joint_friction``, at the start of the period, held like the
+        command) plus white noise (``sim.torque_noise``)."""
+        out = tau - self.joint_friction * self.dtheta
+        if self.torque_noise > 0:
+            out = out + self._torque_rng.normal(0.0, self.torque_noise, tau.shape)
+        return out
+
     def step(self) -> None:
         """Advance one control period: torques, free-floating dynamics, target, capture check."""
         self.tau = self.control(self.t)
-        x_next, _ = self.sim.step(self.x, self.tau, self.dt)
+        self.applied_tau = self.applied_torque(self.tau)
+        x_next, _ = self.sim.step(self.x, self.applied_tau, self.dt)
         if not np.all(np.isfinite(x_next)):
             raise FloatingPointError(f"simulation diverged at t = {self.t:.3f} s")
         t_next = self.t + self.dt
@@ -291,7 +339,7 @@ class CaptureWorld:
         if traj is not None and self.outcome is None and self.t < traj.end <= t_next + 1e-12:
             partial = traj.end - self.t
             if partial > 1e-9:
-                x_part, _ = self.sim.step(self.x, self.tau, partial)
+                x_part, _ = self.sim.step(self.x, self.applied_tau, partial)
             else:
                 x_part = self.x
             target_part = predict(self.target, self.target_props, partial)

@@ -196,7 +196,10 @@ class DynamicsSim(Node):
 
     # -- publishing ---------------------------------------------------------------------------------
     def _publish_measurement(self, world: CaptureWorld) -> None:
-        pos, quat, cov = world.measure_target()
+        measurement = world.measure_target()
+        if measurement is None:  # lost (sensor.dropout)
+            return
+        pos, quat, cov = measurement
         self.pubs[TARGET_MEASUREMENT].publish(pose_with_covariance_to_msg(world.t, WORLD, pos, quat,
                                                                           cov))
 
