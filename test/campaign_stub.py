@@ -1,0 +1,63 @@
+"""A stand-in for the headless closed loop in tests of the campaign machinery only (Dask
+scheduling, worker loss, resume, result files): same API as core.loop.HeadlessRunner, returns in
+CAMPAIGN_STUB_DELAY seconds (default 0.05) a deterministic result computed from the run's seed
+and values, so that these tests do not pay for real closed-loop runs.  The real loop is exercised
+by the campaign tests that use core.loop."""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+BUILDS_FILE_ENV = "CAMPAIGN_STUB_BUILDS"  # if set: append this process's pid on each build
+
+
+@dataclass(frozen=True)
+class StubResult:
+    seed: int
+    captured: bool
+    status: str
+    miss_distance: float
+    relative_speed: float
+    cos_beta: float
+    t_f: float
+    max_base_attitude_change: float
+    peak_torque: float
+    replans: int
+    plan_latency_s: float
+    wall_s: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+class StubRunner:
+    def __init__(self, scenario: Any) -> None:
+        self.scenario = scenario
+        path = os.environ.get(BUILDS_FILE_ENV)
+        if path:
+            with open(path, "a") as fh:
+                fh.write(f"{os.getpid()}\n")
+
+    def run(self, seed: int, *, scenario: Any = None, truth_overrides: Any = None,
+            replan: Any = None, bag: Any = None) -> StubResult:
+        t = time.perf_counter()
+        time.sleep(float(os.environ.get("CAMPAIGN_STUB_DELAY", "0.05")))
+        s = scenario or self.scenario
+        rng = np.random.default_rng(seed)
+        latency = float((truth_overrides or {}).get("sensor.latency", 0.0))
+        miss = abs(float(rng.normal(0.0, 0.006))) + 0.2 * latency + 0.001 * abs(
+            s["target.angular_velocity"][2] - 0.541) * 100
+        captured = miss <= s["sim.capture_tolerance"]
+        return StubResult(seed=seed, captured=captured, status="CAPTURED" if captured else "MISSED",
+                          miss_distance=miss, relative_speed=0.27, cos_beta=0.999, t_f=4.0,
+                          max_base_attitude_change=0.27 + float(rng.normal(0, 0.01)),
+                          peak_torque=3.0, replans=int(rng.integers(0, 3)), plan_latency_s=0.3,
+                          wall_s=time.perf_counter() - t)
+
+    def close(self) -> None:
+        pass
