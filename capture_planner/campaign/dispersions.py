@@ -117,7 +117,8 @@ def _draw(kind: str, p: Mapping[str, Any], rng: np.random.Generator, size: int |
     low = np.asarray(-np.inf if p.get("low") is None else p["low"], float)
     high = np.asarray(np.inf if p.get("high") is None else p["high"], float)
     safe_std = np.where(std > 0, std, 1.0)
-    a, b = (low - mean) / safe_std, (high - mean) / safe_std
+    a = np.where(std > 0, (low - mean) / safe_std, -1.0)  # std 0: the mean, whatever is drawn
+    b = np.where(std > 0, (high - mean) / safe_std, 1.0)
     draw = truncnorm.rvs(np.broadcast_to(a, shape), np.broadcast_to(b, shape), size=shape,
                          random_state=rng)
     return np.where(std > 0, mean + std * draw, mean)
@@ -377,9 +378,10 @@ def _parse_continuous(param: Param, kind: str, body: Any, nom: Any, where: str
     except ValueError:
         raise DispersionError(f"{where}: parameter lengths do not match the key's {size} "
                               "entries") from None
-    if bounds["low"] is not None and bounds["high"] is not None and \
-            np.any(np.broadcast_to(bounds["low"], shape) >= np.broadcast_to(bounds["high"], shape)):
-        raise DispersionError(f"{where}: normal low must be < high")
+    if bounds["low"] is not None and bounds["high"] is not None:
+        low_b, high_b = np.broadcast_to(bounds["low"], shape), np.broadcast_to(bounds["high"], shape)
+        if np.any(low_b > high_b) or np.any((low_b == high_b) & (np.broadcast_to(std, shape) > 0)):
+            raise DispersionError(f"{where}: normal low must be < high")
     for f, b in bounds.items():
         if b is not None:
             m = np.broadcast_to(mean, shape)
