@@ -30,6 +30,7 @@ class StubResult:
     replans: int
     plan_latency_s: float
     wall_s: float
+    reason: str = ""
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -53,11 +54,12 @@ class StubRunner:
         miss = abs(float(rng.normal(0.0, 0.006))) + 0.2 * latency + 0.001 * abs(
             s["target.angular_velocity"][2] - 0.541) * 100
         captured = miss <= s["sim.capture_tolerance"]
-        return StubResult(seed=seed, captured=captured, status="CAPTURED" if captured else "MISSED",
+        return StubResult(seed=seed, captured=captured, status="captured" if captured else "missed",
                           miss_distance=miss, relative_speed=0.27, cos_beta=0.999, t_f=4.0,
                           max_base_attitude_change=0.27 + float(rng.normal(0, 0.01)),
                           peak_torque=3.0, replans=int(rng.integers(0, 3)), plan_latency_s=0.3,
-                          wall_s=time.perf_counter() - t)
+                          wall_s=time.perf_counter() - t,
+                          reason="" if captured else f"missed by {miss:.4f} m")
 
     def close(self) -> None:
         pass

@@ -201,7 +201,7 @@ def test_worker_killed_mid_campaign(dask_cluster, tmp_path) -> None:
         psutil.Process(killed[0]).status() == psutil.STATUS_ZOMBIE
     assert outcome.done == 16
     rows = check_rows(out, 16)
-    assert all(r["status"] in ("CAPTURED", "MISSED") for r in rows)  # no run lost to the kill
+    assert all(r["status"] in ("captured", "missed") for r in rows)  # no run lost to the kill
 
 
 def _row_count(path: Path) -> int:

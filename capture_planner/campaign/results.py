@@ -38,9 +38,10 @@ METRIC_COLUMNS: tuple[tuple[str, pa.DataType], ...] = (
     ("plan_latency_s", pa.float64()),
     ("wall_s", pa.float64()),
 )
-# Bookkeeping: what went wrong (empty if nothing), which worker ran it, task time on the worker.
+# Bookkeeping: why a run did not capture (the loop's reason, or the error that ended the task;
+# empty if captured), which worker ran it, task time on the worker [s].
 EXTRA_COLUMNS: tuple[tuple[str, pa.DataType], ...] = (
-    ("error", pa.string()),
+    ("reason", pa.string()),
     ("worker", pa.string()),
     ("task_s", pa.float64()),
 )

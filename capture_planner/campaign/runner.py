@@ -170,8 +170,8 @@ def error_status() -> str:
         from capture_planner.core.loop import RunStatus
 
         return str(RunStatus.ERROR.value)
-    except Exception:  # the loop itself cannot be imported: still a typed ERROR row
-        return "ERROR"
+    except Exception:  # the loop itself cannot be imported: still RunStatus.ERROR's value
+        return "error"
 
 
 def result_columns(result: Any) -> dict[str, Any]:
@@ -194,7 +194,7 @@ def result_columns(result: Any) -> dict[str, Any]:
 
 def failed_columns(status: str, message: str) -> dict[str, Any]:
     out: dict[str, Any] = {n: math.nan for n, _ in METRIC_COLUMNS}
-    out.update(captured=False, replans=0, status=status, error=message[:2000])
+    out.update(captured=False, replans=0, status=status, reason=message[:2000])
     return out
 
 
@@ -210,7 +210,7 @@ def execute_run(job: RunJob) -> dict[str, Any]:
         result = runner.run(s.seed, scenario=scenario,
                             truth_overrides=dict(s.truth_overrides) or None)
         row.update(result_columns(result))
-        row["error"] = ""
+        row["reason"] = str(getattr(result, "reason", "") or "")
     except Exception as exc:  # a failing run is a result (status ERROR), not a lost task
         row.update(failed_columns(error_status(), f"{type(exc).__name__}: {exc}"))
     try:

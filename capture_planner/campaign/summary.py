@@ -109,10 +109,11 @@ def summarize(directory: str | Path, manifest: dict[str, Any] | None = None) -> 
         "percentiles": {m: tails(np.array([r[m] for r in rows], float)) for m in TAIL_METRICS},
         "units": {m: UNITS[m] for m in TAIL_METRICS},
         "status_counts": dict(sorted(statuses.items())),
-        "failures_by_status": dict(sorted((s, c) for s, c in statuses.items() if s != "CAPTURED")),
+        "failures_by_status": dict(sorted(Counter(str(r["status"]) for r in rows
+                                                  if not r["captured"]).items())),
         "wall_s": tails(np.array([r["wall_s"] for r in rows], float)),
         "worst_runs": [{"run": int(r["run"]), "status": r["status"], "captured": bool(r["captured"]),
-                        "miss_distance": r["miss_distance"], "error": r.get("error") or "",
+                        "miss_distance": r["miss_distance"], "reason": r.get("reason") or "",
                         "replay": replay_command(config, directory, int(r["run"]))}
                        for r in worst_runs(rows)],
     }
@@ -229,10 +230,10 @@ def write_report(directory: str | Path, summary: dict[str, Any] | None = None,
     for title, data in figures:
         parts.append(f"<h2>{esc(title)}</h2><img src='data:image/png;base64,{data}'>")
     parts.append("<h2>Worst runs (failures first, then largest miss)</h2><table><tr><th>run</th>"
-                 "<th>status</th><th>miss [m]</th><th>error</th><th>replay</th></tr>")
+                 "<th>status</th><th>miss [m]</th><th>reason</th><th>replay</th></tr>")
     for w in summary["worst_runs"]:
         parts.append(f"<tr><td>{w['run']}</td><td>{esc(str(w['status']))}</td>"
-                     f"<td>{_fmt(w['miss_distance'])}</td><td>{esc(w['error'][:200])}</td>"
+                     f"<td>{_fmt(w['miss_distance'])}</td><td>{esc(w['reason'][:200])}</td>"
                      f"<td style='text-align:left'><code>{esc(w['replay'])}</code></td></tr>")
     parts.append("</table></body></html>\n")
     path = directory / REPORT_FILE
