@@ -315,8 +315,9 @@ class HeadlessRunner:
             world.step()
             now = world.t
             if now >= next_meas - 1e-9:
-                pos, quat, cov = world.measure_target()
-                estimator.update(now, pos, quat, cov)
+                measurement = world.measure_target()  # None: lost (sensor.dropout)
+                if measurement is not None:
+                    estimator.update(now, *measurement)
                 next_meas += meas_period
                 est = estimator.estimate()
                 if est is not None and (last_est is None or est.stamp - last_est >= est_period
