@@ -1,6 +1,11 @@
 """``capture-sim``: the closed loop without ROS (``core.loop``), in sim time, deterministic per seed.
 
     capture-sim --config FILE [--seed S] [--replan | --no-replan] [--output run.json]
+    capture-sim --config FILE --campaign DIR --run K [--bag B] [--output run.json]
+
+The second form replays run K of a campaign (``capture-campaign``) exactly: the campaign's seed for
+that run, its dispersed scenario values and its model mismatch (true world only), and says whether
+the numbers equal the run's row in ``DIR/results.parquet``.
 
 Runs the world, sensor, estimator, capture-time search, supervisor and planner of the node suite in
 one process as fast as the machine allows, prints the outcome and writes it as JSON (keys of
@@ -30,6 +35,10 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--no-replan", dest="replan", action="store_false",
                    help="fly the committed plan open loop")
     p.add_argument("--output", default=None, help="run JSON file to write")
+    p.add_argument("--campaign", default=None, metavar="DIR",
+                   help="replay a run of this campaign directory (with --run)")
+    p.add_argument("--run", type=int, default=None, metavar="K", help="the campaign run to replay")
+    p.add_argument("--bag", default=None, help="record the replayed run to this bag")
     return p
 
 
@@ -50,9 +59,16 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from .core.loop import HeadlessRunner, RunStatus
 
-    seed = int(scenario["sim.seed"]) if args.seed is None else args.seed
-    with HeadlessRunner(scenario) as runner:
-        result = runner.run(seed, replan=args.replan)
+    if args.campaign is not None or args.run is not None:
+        outcome = _replay_campaign_run(args)
+        if isinstance(outcome, int):
+            return outcome
+        result, mismatch = outcome
+    else:
+        mismatch = 0
+        seed = int(scenario["sim.seed"]) if args.seed is None else args.seed
+        with HeadlessRunner(scenario) as runner:
+            result = runner.run(seed, replan=args.replan)
     if result.status == RunStatus.ERROR:
         print(f"capture-sim: error: {result.reason}", file=sys.stderr)
     print(f"{result.status}: miss {result.miss_distance * 1000:.2f} mm, relative speed "
@@ -66,7 +82,41 @@ def main(argv: list[str] | None = None) -> int:
         except OSError as exc:
             print(f"capture-sim: error: cannot write {args.output}: {exc}", file=sys.stderr)
             return 2
-    return 0 if result.captured else 1
+    return 0 if result.captured and not mismatch else 1
+
+
+def _replay_campaign_run(args: argparse.Namespace) -> tuple[object, int] | int:
+    """Replay ``--run`` of ``--campaign``: (result, 1 if it differs from its row else 0), or an
+    exit code (2) for a bad request."""
+    from .campaign.replay import campaign_row, differences, replay_run
+    from .campaign.runner import CampaignError
+
+    if args.campaign is None or args.run is None:
+        print("capture-sim: error: --campaign DIR and --run K go together", file=sys.stderr)
+        return 2
+    if args.seed is not None or args.replan is not None:
+        print("capture-sim: error: a campaign run has its own seed and replanning; drop --seed/"
+              "--replan", file=sys.stderr)
+        return 2
+    try:
+        result, columns = replay_run(args.campaign, args.run, config=args.config, bag=args.bag)
+    except (CampaignError, ConfigError, ValueError, OSError) as exc:
+        print(f"capture-sim: error: {exc}", file=sys.stderr)
+        return 2
+    except NotImplementedError as exc:  # e.g. bag recording of a headless run
+        print(f"capture-sim: error: {exc}", file=sys.stderr)
+        return 2
+    row = campaign_row(args.campaign, args.run)
+    if row is None:
+        print(f"run {args.run} has no row in {args.campaign} yet (not compared)")
+        return result, 0
+    diff = differences(row, columns)
+    if diff:
+        print(f"capture-sim: run {args.run} differs from its campaign row: "
+              + ", ".join(f"{k} {a!r} -> {b!r}" for k, (a, b) in diff.items()), file=sys.stderr)
+        return result, 1
+    print(f"run {args.run} of {args.campaign}: the same numbers as its campaign row")
+    return result, 0
 
 
 if __name__ == "__main__":

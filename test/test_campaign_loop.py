@@ -12,7 +12,7 @@ import yaml
 
 from capture_planner import sim_cli
 from capture_planner.campaign import cli
-from capture_planner.campaign.replay import REPRODUCED, differences, replay_run
+from capture_planner.campaign.replay import REPRODUCED
 from capture_planner.core.loop import RunStatus
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -70,13 +70,12 @@ def test_replay_equals_its_row(short_campaign, capsys) -> None:
     config, out = short_campaign
     rows = {r["run"]: r for r in pq.read_table(out / "results.parquet").to_pylist()}
     worst = max(rows.values(), key=lambda r: r["miss_distance"] or 0.0)["run"]
-    _, replayed = replay_run(out, worst, config=config)
-    assert differences(rows[worst], replayed) == {}
-    # The command line: same numbers, written as JSON.
+    # capture-sim replays it in this process (a fresh runner): the same numbers, as JSON.
     out_json = out / f"replay_{worst}.json"
     rc = sim_cli.main(["--config", str(config), "--campaign", str(out), "--run", str(worst),
                        "--output", str(out_json)])
     assert rc == (0 if rows[worst]["captured"] else 1)
+    assert "the same numbers as its campaign row" in capsys.readouterr().out
     got = json.loads(out_json.read_text())
     for name in REPRODUCED:
         if rows[worst][name] is None or got[name] is None:

@@ -57,8 +57,7 @@ def dispersed_columns(names: list[str]) -> list[str]:
 
 def replay_command(config: str, directory: Path, run: int) -> str:
     return " ".join(["capture-sim", "--config", shlex.quote(config), "--campaign",
-                     shlex.quote(str(directory)), "--run", str(run), "--bag",
-                     shlex.quote(str(directory / f"run_{run}.mcap"))])
+                     shlex.quote(str(directory)), "--run", str(run)])
 
 
 def worst_runs(rows: list[dict[str, Any]], n: int = WORST_RUNS) -> list[dict[str, Any]]:
