@@ -6,8 +6,10 @@ campaign of the scenario with its dispersions (capture rate and tails).
         [--campaign-runs 200 --output campaigns/paper]
 
 Every worker builds its runner before the clock starts (the one-time planner build is not a
-campaign cost per run).  Overhead = 1 - (sum of the loop's own run wall times) / (workers x
-campaign wall time): scheduling, serialisation, result streaming and the idle tail, all counted.
+campaign cost per run).  Dask overhead per run = mean idle gap of a worker between two of its
+tasks (scheduling, serialisation, result transfer; from Dask's task stream) + the task's own time
+outside the loop's run; the workers' busy fraction (idle tail of the campaign included) is
+printed too.
 Run it in a network namespace of its own if other programs use Dask on this machine; on a loaded
 machine the figures are what they are: say so.
 """
@@ -15,6 +17,7 @@ machine the figures are what they are: say so.
 from __future__ import annotations
 
 import argparse
+import itertools
 import statistics
 import sys
 import tempfile
@@ -28,7 +31,7 @@ from capture_planner.campaign import cli  # noqa: E402
 from capture_planner.campaign.results import read_results  # noqa: E402
 from capture_planner.campaign.runner import (  # noqa: E402
     CampaignSpec,
-    cached_runner,
+    build_runner_here,
     open_client,
     run_campaign,
 )
@@ -41,21 +44,32 @@ def throughput(spec_base: CampaignSpec, workers: int, runs: int) -> dict[str, fl
     spec = CampaignSpec(config=spec_base.config, dispersions_text=spec_base.dispersions_text,
                         runs=runs, seed=spec_base.seed, runner=spec_base.runner)
     nominal = spec.nominal()
+    from distributed import get_task_stream
+
     with tempfile.TemporaryDirectory() as tmp, open_client(None, workers) as client:
-        client.run(cached_runner, spec.campaign_id, spec.runner, nominal)  # build on every worker
+        client.run(build_runner_here, spec.campaign_id, spec.runner, nominal)  # on every worker
         t = time.perf_counter()
-        outcome = run_campaign(spec, Path(tmp) / "c", client, progress=False)
+        with get_task_stream(client) as stream:
+            outcome = run_campaign(spec, Path(tmp) / "c", client, progress=False)
         elapsed = time.perf_counter() - t
         rows = read_results(Path(tmp) / "c").to_pylist()
     assert outcome.done == runs
     walls = [r["wall_s"] for r in rows]
-    tasks = [r["task_s"] for r in rows]
+    in_task = [r["task_s"] - r["wall_s"] for r in rows]
+    # Idle gap of a worker between the end of one task and the start of its next one.
+    spans: dict[str, list[tuple[float, float]]] = {}
+    for task in stream.data:
+        for ss in task["startstops"]:
+            if ss["action"] == "compute":
+                spans.setdefault(task["worker"], []).append((ss["start"], ss["stop"]))
+    gaps = [b[0] - a[1] for v in spans.values() for a, b in itertools.pairwise(sorted(v))]
+    per_run = (statistics.mean(gaps) if gaps else 0.0) + statistics.mean(in_task)
     return {"workers": workers, "runs": runs, "elapsed_s": elapsed,
             "runs_per_min": 60.0 * runs / elapsed,
             "run_wall_median_s": statistics.median(walls),
-            "overhead": 1.0 - sum(walls) / (workers * elapsed),
-            "in_task_overhead_s": statistics.median(t - w for t, w in zip(tasks, walls,
-                                                                             strict=True))}
+            "utilisation": sum(walls) / (workers * elapsed),
+            "overhead_per_run_s": per_run,
+            "overhead": per_run / statistics.mean(walls)}
 
 
 def main() -> int:
@@ -77,8 +91,10 @@ def main() -> int:
             results[w].append(r)
             print(f"{w} worker(s): {r['runs']} runs in {r['elapsed_s']:.1f} s = "
                   f"{r['runs_per_min']:.2f} runs/min; run wall median {r['run_wall_median_s']:.2f} s; "
-                  f"Dask overhead {100 * r['overhead']:.1f} % of the workers' time "
-                  f"(in-task {1000 * r['in_task_overhead_s']:.1f} ms/run)", flush=True)
+                  f"Dask overhead {1000 * r['overhead_per_run_s']:.1f} ms/run = "
+                  f"{100 * r['overhead']:.2f} % of a run; workers busy "
+                  f"{100 * r['utilisation']:.0f} % of the campaign (idle tail included)",
+                  flush=True)
     rate = {w: statistics.median(r["runs_per_min"] for r in results[w]) for w in (1, 2)}
     overhead = statistics.median(r["overhead"] for w in (1, 2) for r in results[w])
     speedup = rate[2] / rate[1]

@@ -158,6 +158,14 @@ def cached_runner(campaign_id: str, runner: str, nominal: Scenario) -> Any:
     return _RUNNERS[key]
 
 
+def build_runner_here(campaign_id: str, runner: str, nominal: Scenario) -> float:
+    """Build (or find) this process's runner; returns the build time [s] (for ``Client.run``,
+    which must get something serialisable back)."""
+    t = time.perf_counter()
+    cached_runner(campaign_id, runner, nominal)
+    return time.perf_counter() - t
+
+
 def close_runners() -> None:
     while _RUNNERS:
         _, r = _RUNNERS.popitem()
