@@ -152,7 +152,8 @@ def write_report(directory: str | Path, summary: dict[str, Any] | None = None,
         return np.array([np.nan if x is None else float(x) for x in cols[name]], float)
 
     # Histograms and CDFs of the tail metrics.
-    fig, axes = plt.subplots(2, len(TAIL_METRICS), figsize=(4.2 * len(TAIL_METRICS), 6.5))
+    fig, axes = plt.subplots(2, len(TAIL_METRICS), figsize=(4.2 * len(TAIL_METRICS), 6.5),
+                             layout="constrained")
     for j, m in enumerate(TAIL_METRICS):
         v = numeric(m)
         v = v[np.isfinite(v)]
@@ -179,10 +180,21 @@ def write_report(directory: str | Path, summary: dict[str, Any] | None = None,
     params = [c for c in dispersed_columns(table.column_names)
               if table.schema.field(c).type in (_pa_float(), _pa_int())]
     params = [c for c in params if np.nanstd(numeric(c)) > 0]
+    # Entries scaled together (an inertia tensor's diagonal) are one panel.
+    labels: dict[str, str] = {}
+    for c in params:
+        same = next((u for u in labels if np.array_equal(numeric(u), numeric(c),
+                                                          equal_nan=True)), None)
+        if same is None:
+            labels[c] = c
+        else:
+            labels[same] += " = " + ("[" + c.rsplit("[", 1)[-1] if "[" in c else c)
+    params = list(labels)
     if params:
         ncol = 3
         nrow = math.ceil(len(params) / ncol)
-        fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.2 * nrow), squeeze=False)
+        fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.0 * nrow), squeeze=False,
+                                 layout="constrained")
         miss = numeric("miss_distance")
         for i, c in enumerate(params):
             ax = axes[i // ncol, i % ncol]
@@ -190,7 +202,7 @@ def write_report(directory: str | Path, summary: dict[str, Any] | None = None,
             ax.scatter(x[captured], miss[captured], s=10, color="tab:green", label="captured")
             ax.scatter(x[~captured], miss[~captured], s=14, color="tab:red", marker="x",
                        label="not captured")
-            ax.set_xlabel(c)
+            ax.set_xlabel(labels[c], fontsize=8)
             ax.set_ylabel("miss [m]")
             if capture_tolerance:
                 ax.axhline(capture_tolerance, color="gray", ls=":", lw=1)
