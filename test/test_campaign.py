@@ -124,13 +124,16 @@ def test_cli_writes_summary_report_and_replays(stub_env, tmp_path, capsys) -> No
     assert (out / "results.parquet").read_bytes() == before
 
 
-@pytest.fixture
-def dask_cluster(stub_env, tmp_path, monkeypatch):
-    """`dask scheduler` and two `dask worker` processes (with their nannies) on 127.0.0.1; the
-    stub's runs take 0.3 s there (a worker can be killed while it runs one)."""
-    monkeypatch.setenv("CAMPAIGN_STUB_DELAY", "0.3")
+@pytest.fixture(scope="module")
+def dask_cluster(tmp_path_factory):
+    """`dask scheduler` and two `dask worker` processes (with their nannies) on 127.0.0.1, shared
+    by the tests below (the worker-kill test last); the stub's runs take 0.3 s there (a worker can
+    be killed while it runs one)."""
+    tmp_path = tmp_path_factory.mktemp("dask_cluster")
     sched_file = tmp_path / "scheduler.json"
     env = dict(os.environ)
+    env.update(PYTHONPATH=os.pathsep.join([str(ROOT), str(Path(__file__).resolve().parent)]),
+               CAMPAIGN_STUB_DELAY="0.3", CAMPAIGN_STUB_BUILDS=str(tmp_path / "builds.txt"))
     procs = [subprocess.Popen([str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port",
                                "0", "--dashboard-address", "127.0.0.1:0", "--scheduler-file",
                                str(sched_file)], env=env, stdout=subprocess.DEVNULL,
@@ -163,7 +166,7 @@ def dask_cluster(stub_env, tmp_path, monkeypatch):
                 p.wait()
 
 
-def test_running_cluster_all_on_loopback(dask_cluster, tmp_path) -> None:
+def test_running_cluster_all_on_loopback(dask_cluster, stub_env, tmp_path) -> None:
     address, procs = dask_cluster
     pids = [pid for p in procs for pid in tree(p.pid)]
     assert len(pids) >= 5  # scheduler + 2 nannies + 2 workers
@@ -177,7 +180,7 @@ def test_running_cluster_all_on_loopback(dask_cluster, tmp_path) -> None:
     assert len(sockets) >= 5 and all(ip == "127.0.0.1" for _, ip, _ in sockets), sockets
 
 
-def test_worker_killed_mid_campaign(dask_cluster, tmp_path) -> None:
+def test_worker_killed_mid_campaign(dask_cluster, stub_env, tmp_path) -> None:
     address, procs = dask_cluster
     from distributed import Client
 
