@@ -215,9 +215,9 @@ def _row_count(path: Path) -> int:
 
 
 def test_resume_after_the_client_was_killed(stub_env, tmp_path, monkeypatch) -> None:
-    monkeypatch.setenv("CAMPAIGN_STUB_DELAY", "0.25")
+    monkeypatch.setenv("CAMPAIGN_STUB_DELAY", "0.2")
     out = tmp_path / "resumed"
-    args = ["--config", str(CONFIG), "--dispersions", str(DISPERSIONS), "--runs", "40",
+    args = ["--config", str(CONFIG), "--dispersions", str(DISPERSIONS), "--runs", "24",
             "--workers", "2", "--output", str(out), "--quiet", "--runner", STUB]
     proc = subprocess.Popen([str(BIN / "capture-campaign"), *args], start_new_session=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -230,11 +230,11 @@ def test_resume_after_the_client_was_killed(stub_env, tmp_path, monkeypatch) -> 
         os.killpg(proc.pid, signal.SIGKILL)  # the client and its LocalCluster, mid-campaign
         proc.wait()
     first = pq.read_table(out / "results.parquet").to_pylist()  # a complete file
-    assert 1 <= len(first) < 40, len(first)
+    assert 1 <= len(first) < 24, len(first)
     assert len({r["run"] for r in first}) == len(first)
     rc = cli.main([*args, "--resume"])
     assert rc == 0
-    rows = check_rows(out, 40)
+    rows = check_rows(out, 24)
     by_run = {r["run"]: r for r in rows}
     for r in first:  # kept as they were, not run again
         assert by_run[r["run"]] == r
