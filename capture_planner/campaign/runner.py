@@ -252,7 +252,6 @@ def open_client(scheduler: str | None = None, workers: int = 2,
                 dashboard_address: str = "127.0.0.1:0") -> Iterator[Any]:
     """A Dask client: on ``scheduler`` if given, else on a LocalCluster of ``workers`` processes
     (one thread each, every socket on 127.0.0.1)."""
-    import dask
     from distributed import Client, LocalCluster
 
     if scheduler:
@@ -267,10 +266,8 @@ def open_client(scheduler: str | None = None, workers: int = 2,
         return
     if workers < 1:
         raise CampaignError(f"--workers must be >= 1 (got {workers})")
-    # Workers may start processes of their own (e.g. a supervised planner process).
-    with dask.config.set({"distributed.worker.daemon": False}):
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               host="127.0.0.1", dashboard_address=dashboard_address)
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                           host="127.0.0.1", dashboard_address=dashboard_address)
     try:
         client = Client(cluster)
         try:
