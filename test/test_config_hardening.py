@@ -120,7 +120,12 @@ def test_urdf_with_entities_is_refused(tmp_path: Path) -> None:
 
 
 def test_the_shipped_configs_pass_the_whole_check() -> None:
+    from capture_planner.campaign.dispersions import load_dispersions
+
     for path in sorted((ROOT / "config").glob("*.yaml")):
+        if path.name.startswith("dispersions_"):  # a campaign's dispersion file, not parameters
+            load_dispersions(path, load_scenario(CONFIG))
+            continue
         check_scenario(load_scenario(path))
 
 

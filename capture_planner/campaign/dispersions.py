@@ -398,6 +398,9 @@ def _parse_scale(param: Param, body: Any, nom: Any, where: str
         raise DispersionError(f"{where}: scale applies to numeric keys only")
     if nom == [] or nom is None:
         raise DispersionError(f"{where}: the key has no nominal value to scale")
+    if not np.any(np.asarray(nom, float)):
+        raise DispersionError(f"{where}: the nominal value is zero: a scale factor leaves it zero "
+                              "(use normal or uniform)")
     if not isinstance(body, dict) or len(body) != 1 or next(iter(body)) not in ("normal",
                                                                                "uniform"):
         raise DispersionError(f"{where}: scale needs the factor's distribution: "

@@ -327,9 +327,9 @@ SCHEMA: tuple[Param, ...] = (
     Param("sim.replan_latency", "double", 0.05, "Headless run: sim time a replan during the "
           "approach takes [s].", check=_non_negative),
     # --- model mismatch: the simulated world only (dispersion campaigns set them as truth) -----
-    Param("sim.joint_friction", "double_array", [], "Viscous joint friction of the true arm, "
-          "tau_f = -b dtheta, per joint [N m s/rad]; empty: none. The planner does not model it.",
-          check=_all_non_negative),
+    Param("sim.joint_friction", "double_array", [0.0], "Viscous joint friction of the true arm, "
+          "tau_f = -b dtheta [N m s/rad]: one value for every joint or one per joint. The planner "
+          "does not model it.", check=_all_non_negative),
     Param("sim.torque_noise", "double", 0.0, "Std. dev. of a white torque disturbance added to "
           "every applied joint torque each control period [N m]; 0: none.", check=_non_negative),
     Param("sensor.latency", "double", 0.0, "Unmodelled latency of the target pose sensor: a "
