@@ -32,6 +32,7 @@ from capture_msgs_py import (
     trajectory_from_msg,
     yaw_to_quaternion,
 )
+from capture_msgs_py.status import CODE, REASON, HoldReason, StatusCode
 from capture_msgs_py.topics import (
     BASE_ODOM,
     CAPTURE_PREDICTION,
@@ -83,7 +84,7 @@ class Harness:
         self.ctx = ctx
         self.planner = Planner(context=self.ctx, cli_args=[
             "--ros-args", "--params-file", str(CONFIG), "-p", "use_sim_time:=true",
-            "-p", f"config_file:={CONFIG}"])
+            "-p", f"config_file:={CONFIG}", "-p", "planner.plan_ahead:=0.0"])
         self.io = Node("planner_test_io", context=self.ctx)
         self.pubs = {t: self.io.create_publisher(TOPICS[t].msg_type, t, TOPICS[t].qos)
                      for t in (CLOCK, JOINT_STATES, BASE_ODOM, CAPTURE_PREDICTION)}
@@ -100,7 +101,7 @@ class Harness:
                         and self.io.count_publishers(PLANNER_TRAJECTORY) > 0, 10.0), \
             "planner did not subscribe / advertise"
         assert wait_for(lambda: self.planner.planner is not None, 60.0), "planner never ready"
-        assert wait_for(lambda: any(d["message"] == "ready, waiting for a capture prediction"
+        assert wait_for(lambda: any(d["values"].get(CODE) == StatusCode.READY
                                     and d["level"] == diagnostics.OK for d in self.statuses()),
                         5.0), "no 'ready' status on /diagnostics"
 
@@ -144,15 +145,19 @@ class Harness:
         assert wait_for(lambda: self.planner._joints is not None and self.planner._joints[0] == stamp
                         and self.planner._base_pose is not None, 5.0), "valid state not taken"
 
-    def expect_error(self, fragment: str, since: int, timeout_s: float = 10.0) -> dict:
-        """The first ERROR status after index ``since`` whose message contains ``fragment``."""
+    def expect_error(self, code: str, since: int, timeout_s: float = 10.0,
+                     reason: str | None = None) -> dict:
+        """The first ERROR status after index ``since`` with this typed ``code`` (and hold
+        ``reason``; None: any)."""
         def found() -> dict | None:
             for d in self.statuses()[since:]:
-                if d["level"] == diagnostics.ERROR and fragment in d["message"]:
+                v = d["values"]
+                if d["level"] == diagnostics.ERROR and (code == "" or v.get(CODE) == code) and \
+                        (reason is None or v.get(REASON) == reason):
                     return d
             return None
         assert wait_for(lambda: found() is not None, timeout_s), \
-            f"no ERROR containing {fragment!r}; got {[d['message'] for d in self.statuses()[since:]]}"
+            f"no ERROR {code!r}; got {[d['values'].get(CODE) for d in self.statuses()[since:]]}"
         return found()  # type: ignore[return-value]
 
     def wait_trajectory(self, n_before: int, timeout_s: float = 30.0) -> JointTrajectory:
@@ -231,8 +236,8 @@ def test_published_plan_matches_core_and_resimulates_onto_grasp_point(harness: H
     check_plan(msg, offline_plan)
     assert h.planner.plans_published == 1
     assert h.planner.published == [pytest.approx((T0, T_F))]
-    assert wait_for(lambda: any(d["message"] == "trajectory published" and d["level"] == diagnostics.OK
-                                for d in h.statuses()), 5.0)
+    assert wait_for(lambda: any(d["values"].get(CODE) == StatusCode.TRAJECTORY_PUBLISHED
+                                and d["level"] == diagnostics.OK for d in h.statuses()), 5.0)
 
     # Independent of the planner: the sim's tracking controller (feed-forward efforts, linear
     # between points, + joint PD) on the free-floating dynamics puts the tip on the grasp point.
@@ -272,23 +277,23 @@ def test_bad_input_on_every_topic_is_rejected_and_node_keeps_planning(harness: H
             msg.twist.twist.linear.x = float(vel[0])
         k = len(h.statuses())
         h.publish(CAPTURE_PREDICTION, msg)
-        h.expect_error("NaN/inf", k)
+        h.expect_error(StatusCode.BAD_INPUT, k)
     assert h.n_traj() == n_traj, "a trajectory was published for a non-finite prediction"
 
     # /joint_states: NaN, inf velocity, wrong names, time going backwards.  Each carries other
     # angles than theta0, so the hold trajectory below shows whether any of them was taken.
     other = np.array([0.1, -0.2])
     bad_joints = [
-        (joint_state_to_msg(20.1, JOINT_NAMES, [math.nan, 0.2], np.zeros(2)), "NaN"),
-        (joint_state_to_msg(20.1, JOINT_NAMES, other, [0.0, math.inf]), "NaN"),
-        (joint_state_to_msg(20.1, ["joint2", "joint1"], other, np.zeros(2)), "expected joints"),
-        (joint_state_to_msg(20.1, ["shoulder", "elbow"], other, np.zeros(2)), "expected joints"),
-        (joint_state_to_msg(19.5, JOINT_NAMES, other, np.zeros(2)), "backwards"),
+        joint_state_to_msg(20.1, JOINT_NAMES, [math.nan, 0.2], np.zeros(2)),
+        joint_state_to_msg(20.1, JOINT_NAMES, other, [0.0, math.inf]),
+        joint_state_to_msg(20.1, ["joint2", "joint1"], other, np.zeros(2)),
+        joint_state_to_msg(20.1, ["shoulder", "elbow"], other, np.zeros(2)),
+        joint_state_to_msg(19.5, JOINT_NAMES, other, np.zeros(2)),  # time going backwards
     ]
-    for msg, fragment in bad_joints:
+    for msg in bad_joints:
         k = len(h.statuses())
         h.publish(JOINT_STATES, msg)
-        h.expect_error(fragment, k)
+        h.expect_error(StatusCode.BAD_INPUT, k)
 
     # /base/odom: zero-norm, non-unit (yaw 90 deg if normalised) and NaN quaternions, NaN position.
     for pos, quat in ((np.zeros(3), [0.0, 0.0, 0.0, 0.0]),
@@ -303,24 +308,23 @@ def test_bad_input_on_every_topic_is_rejected_and_node_keeps_planning(harness: H
          msg.pose.pose.orientation.w) = (float(q) for q in quat)
         k = len(h.statuses())
         h.publish(BASE_ODOM, msg)
-        h.expect_error("base/odom", k)
+        h.expect_error(StatusCode.BAD_INPUT, k)
     assert h.n_traj() == n_traj
 
     # Unreachable grasp point (2.5 m > 2 m reach from joint 1): ERROR with a reason and a hold at
     # the current (last valid) joint angles.
     k = len(h.statuses())
     h.publish(CAPTURE_PREDICTION, prediction_msg(T_F, np.array([4.0, 0.0, 0.0])))
-    err = h.expect_error("no feasible plan", k, 30.0)
-    assert len(err["message"]) > len("no feasible plan: ") + 5, "ERROR without a reason"
+    err = h.expect_error(StatusCode.HOLDING, k, 30.0, reason=HoldReason.NO_FEASIBLE_PLAN)
+    assert len(err["message"]) > 20, "ERROR without an explanation"
     check_hold(h.wait_trajectory(n_traj), THETA0)
     n_traj = h.n_traj()
 
     # Too little time: t_f = now + 0.2 s.
     k = len(h.statuses())
     h.publish(CAPTURE_PREDICTION, prediction_msg(20.2, GRASP))
-    # (the heartbeat may repeat the previous ERROR first: look for this one's own words)
-    err = h.expect_error("leaves", k, 30.0)
-    assert "no feasible plan" in err["message"] and "20.2" in err["message"], err["message"]
+    # (the heartbeat may repeat the previous ERROR first: look for this one's own reason)
+    h.expect_error(StatusCode.HOLDING, k, 30.0, reason=HoldReason.TOO_LITTLE_TIME)
     msg = h.wait_trajectory(n_traj)
     check_hold(msg, THETA0)
     assert h.n_traj() == n_traj + 1
@@ -350,7 +354,7 @@ def test_joint_state_with_missing_positions_is_rejected(harness: Harness) -> Non
         msg.position = positions
         k = len(h.statuses())
         h.publish(JOINT_STATES, msg)
-        h.expect_error("joint_states", k, 3.0)
+        h.expect_error(StatusCode.BAD_INPUT, k, 3.0)
     # The last valid state (theta0) still stands: the paper prediction is planned.
     n = h.n_traj()
     h.publish(CAPTURE_PREDICTION, prediction_msg(T_F, GRASP))
