@@ -26,6 +26,7 @@ from capture_msgs_py import (
     time_to_seconds,
     trajectory_to_msg,
 )
+from capture_msgs_py.status import StatusCode
 from capture_msgs_py.topics import (
     CAPTURE_PREDICTION,
     CLOCK,
@@ -41,6 +42,7 @@ PAPER = Path(__file__).resolve().parents[1] / "config" / "paper_table1.yaml"
 _DOMAINS = domain_ids(156, 171)
 SCEN = load_scenario(PAPER)
 PROPS = TargetProperties.from_scenario(SCEN)
+SCEN_REFINE_WINDOW = SCEN["capture.refine_window"]
 T0 = float(SCEN["sim.observation_time"])
 TRUTH_T0 = TargetState.from_scenario(SCEN)  # the target at t0 (sim time T0)
 
@@ -62,7 +64,8 @@ class Harness:
         overrides += [Parameter("config_file", value=str(PAPER)),
                       Parameter("use_sim_time", value=True),
                       # search on every estimate (the tests send several at one stamp)
-                      Parameter("capture.prediction_period", value=0.0)]
+                      Parameter("capture.prediction_period", value=0.0),
+                      Parameter("capture.refine_period", value=0.0)]
         self.node = CaptureTime(context=ctx, parameter_overrides=overrides)
         self.io = Node("capture_time_test_io", context=ctx)
         self.clock_pub = self.io.create_publisher(TOPICS[CLOCK].msg_type, CLOCK, TOPICS[CLOCK].qos)
@@ -151,7 +154,8 @@ def test_republish_on_change_only_and_wait_for_convergence(harness: Harness) -> 
     # not converged yet: no prediction, WARN
     harness.send(estimate_msg(TRUTH_T0, T0, pos_var=0.05 ** 2))
     dg = harness.last_diag()
-    assert dg["level"] == diagnostics.WARN and "converge" in dg["message"]
+    assert dg["level"] == diagnostics.WARN
+    assert dg["values"]["code"] == StatusCode.ESTIMATE_NOT_CONVERGED
     # bad estimate: ERROR, nothing published
     bad = estimate_msg(TRUTH_T0, T0)
     bad.pose.pose.position.x = float("nan")
@@ -187,21 +191,26 @@ def test_holds_after_commit(harness: Harness) -> None:
     assert wait_for(lambda: harness.node.committed_start is not None, 5.0)
     harness.set_clock(T0 + 1.0)
     assert harness.node.committed
-    # a shifted (but consistent within tolerance) estimate: no new prediction, OK "committed"
+    # a shifted (but consistent within tolerance) estimate: the committed opportunity is refined
+    # (a new prediction near the committed t_f, never another opportunity)
     at = predict(TRUTH_T0, PROPS, 1.0)
     moved = TargetState(at.position + np.array([0.03, 0.0, 0.0]), at.orientation, at.velocity,
                         at.angular_velocity)
     harness.send(estimate_msg(moved, T0 + 1.0))
     dg = harness.last_diag()
-    assert dg["level"] == diagnostics.OK and "committed" in dg["message"]
-    assert dg["values"]["t_f"] == pytest.approx(t_f, abs=1e-6)
+    assert dg["values"]["code"] == StatusCode.PREDICTION_PUBLISHED and dg["values"]["committed"]
+    assert wait_for(lambda: len(harness.predictions) == 2, 5.0)
+    refined = time_to_seconds(harness.predictions[1].header.stamp)
+    window = float(SCEN_REFINE_WINDOW)
+    assert abs(refined - t_f) <= window + 1e-9
+    assert dg["values"]["t_f"] == pytest.approx(refined, abs=1e-3)  # .6g in diagnostics
     # an inconsistent estimate: ERROR, still no new prediction
     far = TargetState(at.position + np.array([0.5, 0.0, 0.0]), at.orientation, at.velocity,
                       at.angular_velocity)
     harness.send(estimate_msg(far, T0 + 1.0))
     dg = harness.last_diag()
-    assert dg["level"] == diagnostics.ERROR and "inconsistent" in dg["message"]
-    assert harness.node.publish_count == 1 and len(harness.predictions) == 1
+    assert dg["level"] == diagnostics.ERROR and dg["values"]["code"] == StatusCode.INCONSISTENT
+    assert harness.node.publish_count == 2 and len(harness.predictions) == 2
 
 
 def test_unreachable_and_degenerate_publish_no_prediction_nan(harness: Harness) -> None:
@@ -210,7 +219,7 @@ def test_unreachable_and_degenerate_publish_no_prediction_nan(harness: Harness) 
                       TRUTH_T0.angular_velocity)
     harness.send(estimate_msg(far, T0), timeout_s=30.0)
     dg = harness.last_diag()
-    assert dg["level"] == diagnostics.ERROR and "no capture" in dg["message"]
+    assert dg["level"] == diagnostics.ERROR and dg["values"]["code"] == StatusCode.NO_CAPTURE
     assert dg["values"]["status"] == "unreachable"
     assert harness.node.publish_count == 0
     # not rotating: WARN with the reason; whatever is published is finite

@@ -230,7 +230,7 @@ SCHEMA: tuple[Param, ...] = (
           check=_positive),
     Param("capture.refine_tolerance", "double", 2e-4, "Once a plan is committed: republish the "
           "refined prediction when its grasp point moves more than this [m].", check=_positive),
-    Param("capture.estimate_timeout", "double", 2.0, "An estimate older than this against the "
+    Param("capture.estimate_timeout", "double", 5.0, "An estimate older than this against the "
           "clock is stale and not searched [s, sim time].", check=_positive),
     Param("capture.reachability", "string", "check", "Reachability in the search: 'check' (search "
           "freely, check the chosen point, search with the predicate only if it fails), 'search' "

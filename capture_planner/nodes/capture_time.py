@@ -5,24 +5,29 @@ target body frame, REP 105), ``/joint_states`` and ``/base/odom`` (the servicer 
 q = [base pose, theta] for the system COM r_c = f_com(q); the scenario's initial state until they
 arrive) and ``/planner/trajectory`` (the committed plan; ``header.stamp`` is its start time).
 
-For each new converged estimate (pose covariance position std < ``estimator.converged_position_std``
-and twist covariance angular std < ``estimator.converged_angular_velocity_std``) it propagates the
-estimate to the reference time ``t_ref = max(stamp, t0)`` with ``t0 = sim.observation_time`` (the
-sim clock is 0 at the start of observation; the plan starts at the paper's t0) and runs
-:func:`capture_planner.core.capture.find_capture_time` on ``[t_ref + lead_time, t_ref + horizon]``.
+The decisions are ``core.supervisor.PredictionGate``'s: which estimates are searched (converged:
+pose covariance position std < ``estimator.converged_position_std`` and twist covariance angular
+std < ``estimator.converged_angular_velocity_std``; not older than ``capture.estimate_timeout``;
+at most every ``capture.prediction_period``; from ``capture.search_ahead`` before t0), in which
+window, and which results are published.  Before a plan is committed the estimate is propagated
+to ``t_ref = max(stamp, t0)`` (t0 = ``sim.observation_time``) and
+:func:`capture_planner.core.capture.find_capture_time` searches ``[t_ref + lead_time, t_ref +
+horizon]``; a result is published when it is the first or moved (t_f by more than
+``capture.t_f_tolerance`` or the grasp point by more than ``planner.replan_tolerance``).  Once
+the sim clock passes the start of a received ``/planner/trajectory`` (two or more points; a
+one-point hold cancels) the opportunity is committed: the search only refines t_f and the grasp
+point within ``capture.refine_window`` of the committed t_f (never another opportunity), at most
+every ``capture.refine_period``, republishing when the grasp point moves more than
+``capture.refine_tolerance`` (the planner replans on it), and reports ERROR (``code =
+inconsistent``) if it moves more than ``capture.consistency_tolerance``.
 
 It publishes ``/capture/prediction`` (nav_msgs/Odometry, latched): ``header.stamp = t_f`` (absolute
 sim time), ``frame_id = world``, ``child_frame_id = grasp_point``; pose = grasp point position (Eq. 9,
 world, m) with the target attitude; twist in the child frame (REP 105): grasp point velocity
-rotated into the target axes [m/s] and the target body angular velocity [rad/s].  A prediction is
-published only when it changes meaningfully (t_f by more than ``capture.t_f_tolerance``, or the grasp
-point by more than ``planner.replan_tolerance``); the first valid one always.  Once the sim clock
-passes the start time of a received ``/planner/trajectory`` the choice is frozen: no new
-predictions, only an ERROR status if the estimate becomes inconsistent with the committed grasp
-point (more than ``capture.consistency_tolerance``).
+rotated into the target axes [m/s] and the target body angular velocity [rad/s].
 
-``/diagnostics`` (status ``capture_time``): t_f, beta, cos beta, status, feasibility, grasp point,
-runner-ups; WARN while the estimate has not converged or for degenerate motion (grasp point on the
+``/diagnostics`` (status ``capture_time``): the typed ``code`` (``capture_msgs_py.status``), t_f,
+beta, cos beta, status, feasibility, grasp point, runner-ups; WARN while the estimate has not converged or for degenerate motion (grasp point on the
 rotation axis / not rotating: the earliest reachable instant is published, finite), ERROR for an
 unreachable result (nothing published) or an invalid estimate.  Never publishes NaN.
 
@@ -37,10 +42,10 @@ pending estimates are dropped), so the executor never blocks.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 import time
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -69,14 +74,13 @@ from capture_msgs_py.topics import (
 from capture_planner.core.capture import (
     CapturePrediction,
     CaptureSettings,
-    CaptureStatus,
     find_capture_time,
 )
+from capture_planner.core.supervisor import PredictionGate, PublishPrediction, Status, StatusCode
 from capture_planner.core.target import (
     TargetProperties,
     TargetState,
     TargetValidationError,
-    grasp_kinematics,
     predict,
     quat_to_rot,
 )
@@ -90,15 +94,6 @@ from capture_planner.nodes.common import (
 )
 
 NODE_NAME = "capture_time"
-
-
-@dataclass(frozen=True)
-class Published:
-    """The last published prediction: t_f [s], grasp point [m] (world)."""
-
-    t_f: float
-    grasp_position: np.ndarray
-    prediction: CapturePrediction
 
 
 class CaptureTime(Node):
@@ -115,14 +110,12 @@ class CaptureTime(Node):
         self.converged_w_std = float(scenario_value(sv, "estimator.converged_angular_velocity_std"))
         self.prediction_period = float(scenario_value(sv, "capture.prediction_period"))
         self.time_policy = node_time_policy(sv)
-        self.published: Published | None = None
         self.publish_count = 0
         self.processed = 0
         self.last_level: int | None = None
         self._last_status_wall = 0.0
         self._last_search_stamp: float | None = None
         self.last_message = ""
-        self.committed_start: float | None = None
         self._lock = threading.Lock()
         self._pending: Odometry | None = None
         self._wake = threading.Event()
@@ -143,9 +136,12 @@ class CaptureTime(Node):
             x0 = self.dyn.state(np.asarray(s["initial.joint_positions"], float),
                                 base_pose=np.asarray(s["initial.base_pose"], float))
         except (TargetValidationError, ValueError) as exc:
-            self._status(diagnostics.ERROR, f"bad parameters: {exc}")
+            self._status(diagnostics.ERROR, f"bad parameters: {exc}",
+                         code=StatusCode.BAD_INPUT.value)
             self.scenario = None
             return
+        self.gate = PredictionGate(s)
+        self.reach_window = float(s["capture.reach_window"])
         self.t0_abs = float(s["sim.observation_time"])
         self.converged_p_std = float(s["estimator.converged_position_std"])
         self.replan_tolerance = float(s["planner.replan_tolerance"])
@@ -158,7 +154,8 @@ class CaptureTime(Node):
             self.create_subscription(t.msg_type, t.name, cb, t.qos)
         self._worker = threading.Thread(target=self._run, name="capture_time", daemon=True)
         self._worker.start()
-        self._status(diagnostics.WARN, "waiting for a converged target estimate")
+        self._status(diagnostics.WARN, "waiting for a converged target estimate",
+                     code=StatusCode.ESTIMATE_NOT_CONVERGED.value)
 
     # ------------------------------------------------------------------------------- inputs
     def _now(self) -> float:
@@ -171,7 +168,8 @@ class CaptureTime(Node):
             if trajectory else self.time_policy.check(name, t, now)
         if not check.ok:
             self._status(diagnostics.ERROR, f"bad input: {check.reason}",
-                         stamp_verdict=check.verdict.value, topic=check.topic)
+                         stamp_verdict=check.verdict.value, topic=check.topic,
+                         code=StatusCode.BAD_INPUT.value)
         return check.ok
 
     def _on_state(self, msg: Odometry) -> None:
@@ -215,15 +213,23 @@ class CaptureTime(Node):
         if not self._stamp_ok(PLANNER_TRAJECTORY, msg.header.stamp, trajectory=True):
             return
         with self._lock:
-            if len(msg.points) < 2:
-                self.committed_start = None
-                return
-            self.committed_start = time_to_seconds(msg.header.stamp)
+            self.gate.on_trajectory(self._now(), time_to_seconds(msg.header.stamp),
+                                    len(msg.points))
+
+    @property
+    def committed_start(self) -> float | None:
+        """Start time [s] of the received plan that commits the published prediction."""
+        return self.gate.committed_start
+
+    @property
+    def published(self) -> CapturePrediction | None:
+        """The last published prediction."""
+        return self.gate.published
 
     @property
     def committed(self) -> bool:
         """True once the sim clock has passed the start time of a received plan."""
-        return self.committed_start is not None and self._now() >= self.committed_start
+        return self.gate.committed(self._now())
 
     def wait_idle(self, timeout_s: float) -> bool:
         """Wait (bounded) until the worker has processed every received estimate (tests)."""
@@ -249,7 +255,8 @@ class CaptureTime(Node):
             try:
                 self._process(msg)
             except Exception as exc:  # keep running whatever happens
-                self._status(diagnostics.ERROR, f"prediction failed: {exc}")
+                self._status(diagnostics.ERROR, f"prediction failed: {exc}",
+                             code=StatusCode.NO_CAPTURE.value)
             self.processed += 1
 
     def close(self) -> None:
@@ -282,32 +289,49 @@ class CaptureTime(Node):
         return d.stamp, state, p_std, w_std
 
     def _process(self, msg: Odometry) -> None:
+        """Validate the estimate, let the gate decide whether and where to search, search, and
+        publish what the gate says."""
         try:
             stamp, state, p_std, w_std = self._estimate(msg)
         except TargetValidationError as exc:
-            self._status(diagnostics.ERROR, f"inconsistent target state: {exc}")
+            self._status(diagnostics.ERROR, f"inconsistent target state: {exc}",
+                         code=StatusCode.BAD_INPUT.value)
             return
-        if self.committed and self.published is not None:
-            self._check_committed(stamp, state)
+        now = self._now()
+        decision = self.gate.on_estimate(now, stamp, p_std, w_std)
+        if decision is None:
             return
-        if not (p_std < self.converged_p_std and w_std < self.converged_w_std):
-            self._status(diagnostics.WARN, "waiting for the estimator to converge",
-                         position_std=p_std, angular_velocity_std=w_std)
+        if isinstance(decision, Status):
+            self._emit(decision)
             return
-        # Estimates come at the measurement rate; the search runs at most every
-        # capture.prediction_period of sim time (a prediction changes slowly).
-        if self._last_search_stamp is not None and \
-                0.0 <= stamp - self._last_search_stamp < self.prediction_period:
-            return
-        self._last_search_stamp = stamp
-        t_ref = max(stamp, self.t0_abs)
+        t_ref = decision.t_ref
         state_ref = predict(state, self.props, t_ref - stamp) if t_ref > stamp else state
         com = self.system_com()
-        pred = self._search(state_ref, com, t_ref)
+        settings = dataclasses.replace(self.settings, lead_time=decision.lead,
+                                       horizon=decision.horizon)
+        committed = self.committed
+        pred = self._search(state_ref, com, t_ref, settings=settings,
+                            with_reach=False if committed else None)
         note = ""
-        if pred.ok and self.reach_mode == "check":
-            pred, note = self._check_reach(pred, state_ref, com, t_ref)
-        self._handle_prediction(pred, note)
+        if pred.ok and self.reach_mode == "check" and not committed:
+            pred, note = self._check_reach(pred, state_ref, com, t_ref, settings)
+        for action in self.gate.on_search_result(now, pred):
+            if isinstance(action, PublishPrediction):
+                self._publish(action.prediction)
+            elif isinstance(action, Status):
+                self._emit(action, pred, note)
+
+    def _emit(self, st: Status, pred: CapturePrediction | None = None, note: str = "") -> None:
+        """Publish a gate status with its typed code (and the prediction's values)."""
+        values = dict(st.values)
+        if pred is not None:
+            values = {**self._values(pred), **values, "committed": self.committed}
+        values["code"] = st.code.value
+        level = int(st.level)
+        text = st.message + (f"; {note}" if note else "")
+        if note and level == diagnostics.OK:
+            level = diagnostics.WARN
+        self._status(level, text, **values)
 
     def _reachable(self, margin: float) -> Any:
         from capture_planner.core.kinematics import reachable_predicate
@@ -322,14 +346,16 @@ class CaptureTime(Node):
         return self._reach_cache[key]
 
     def _search(self, state: TargetState, com: np.ndarray, t_ref: float,
-                with_reach: bool | None = None) -> CapturePrediction:
+                with_reach: bool | None = None,
+                settings: CaptureSettings | None = None) -> CapturePrediction:
         use = self.reach_mode == "search" if with_reach is None else with_reach
         reach = self._reachable(self.settings.reach_margin) if use else None
-        return find_capture_time(state, self.props, self.settings, com, t_now=t_ref,
+        return find_capture_time(state, self.props, settings or self.settings, com, t_now=t_ref,
                                  reachable=reach)
 
     def _check_reach(self, pred: CapturePrediction, state: TargetState, com: np.ndarray,
-                     t_ref: float) -> tuple[CapturePrediction, str]:
+                     t_ref: float, settings: CaptureSettings | None = None
+                     ) -> tuple[CapturePrediction, str]:
         point = np.asarray(pred.grasp_position, float).reshape(1, 3)
         margin = self.settings.reach_margin
         if bool(self._reachable(margin)(point)[0]):
@@ -337,63 +363,25 @@ class CaptureTime(Node):
         if bool(self._reachable(0.0)(point)[0]):
             return pred, (f"grasp point within capture.reach_margin ({margin:g} m) of the workspace "
                           "boundary")
-        return self._search(state, com, t_ref, with_reach=True), ("unconstrained optimum outside "
-                                                                  "the workspace: searched with it")
+        settings = settings or self.settings
+        near = dataclasses.replace(
+            settings, lead_time=max(settings.lead_time, pred.t_f - t_ref - self.reach_window),
+            horizon=min(settings.horizon, pred.t_f - t_ref + self.reach_window))
+        note = "unconstrained optimum outside the workspace: searched with it"
+        if near.horizon > near.lead_time:  # near the free optimum first (capture.reach_window)
+            found = self._search(state, com, t_ref, with_reach=True, settings=near)
+            if found.ok:
+                return found, note
+        return self._search(state, com, t_ref, with_reach=True, settings=settings), note
 
     # ------------------------------------------------------------------------------- output
-    def _handle_prediction(self, pred: CapturePrediction, note: str) -> None:
-        values = self._values(pred)
-        finite = all(np.all(np.isfinite(np.asarray(a, float))) for a in (
-            pred.t_f, pred.cos_beta, pred.beta, pred.grasp_position, pred.grasp_velocity,
-            pred.target_orientation, pred.target_angular_velocity))
-        if pred.status is CaptureStatus.UNREACHABLE or not finite:
-            self._status(diagnostics.ERROR, f"no capture: {pred.reason}" if finite
-                         else "no capture: non-finite prediction", **values)
-            return
-        level = diagnostics.OK if pred.ok and not note else diagnostics.WARN
-        text = pred.reason + (f"; {note}" if note else "")
-        if self._changed(pred):
-            self._publish(pred)
-            text = "new prediction: " + text
-        self._status(level, text, **values)
-
-    def _changed(self, pred: CapturePrediction) -> bool:
-        last = self.published
-        if last is None:
-            return True
-        return (abs(pred.t_f - last.t_f) > self.t_f_tolerance
-                or float(np.linalg.norm(pred.grasp_position - last.grasp_position))
-                > self.replan_tolerance)
-
     def _publish(self, pred: CapturePrediction) -> None:
         rot = quat_to_rot(pred.target_orientation)
         msg = odometry_to_msg(pred.t_f, WORLD, GRASP_POINT, pred.grasp_position,
                               pred.target_orientation, rot.T @ pred.grasp_velocity,
                               pred.target_angular_velocity)
         self.prediction_pub.publish(msg)
-        self.published = Published(float(pred.t_f), np.asarray(pred.grasp_position, float).copy(),
-                                   pred)
         self.publish_count += 1
-
-    def _check_committed(self, stamp: float, state: TargetState) -> None:
-        assert self.published is not None
-        t_f = self.published.t_f
-        try:
-            at_tf = predict(state, self.props, t_f - stamp)
-            r, _ = grasp_kinematics(at_tf.position, at_tf.orientation, at_tf.velocity,
-                                    at_tf.angular_velocity, self.props.grasp_point)
-            dev = float(np.linalg.norm(np.asarray(r) - self.published.grasp_position))
-        except TargetValidationError as exc:
-            self._status(diagnostics.ERROR, f"committed: inconsistent target state: {exc}")
-            return
-        values = {**self._values(self.published.prediction), "committed": True,
-                  "grasp_deviation": dev}
-        if not math.isfinite(dev) or dev > self.consistency_tolerance:
-            self._status(diagnostics.ERROR, f"committed plan inconsistent with the target estimate: "
-                         f"grasp point at t_f moved {dev:.3f} m (> {self.consistency_tolerance:g} m)",
-                         **values)
-        else:
-            self._status(diagnostics.OK, "committed: t_f frozen", **values)
 
     @staticmethod
     def _values(pred: CapturePrediction) -> dict[str, Any]:
