@@ -18,6 +18,7 @@ from capture_msgs_py import (
     quaternion_to_yaw,
     trajectory_to_msg,
 )
+from capture_msgs_py.status import SimCode
 from capture_msgs_py.topics import BASE_ODOM, CLOCK, DIAGNOSTICS, JOINT_STATES, PLANNER_TRAJECTORY
 from capture_planner.core.config import load_scenario
 from capture_planner.core.dynamics import dynamics_from_scenario
@@ -139,8 +140,8 @@ def test_bad_trajectories_are_rejected(sim_and_probe, wait_for) -> None:
         probe.traj_pub.publish(msg)
         assert wait_for(lambda i=i: sim.trajectories_rejected == i, 5.0), word
     assert sim.trajectories_accepted == 0
-    assert wait_for(lambda: any(st["level"] == diagnostics.ERROR and "rejected" in st["message"]
-                                for st in probe.statuses), 5.0)
+    assert wait_for(lambda: any(st["level"] == diagnostics.ERROR and st["values"].get("code")
+                                == SimCode.TRAJECTORY_REJECTED for st in probe.statuses), 5.0)
     # Still alive: it runs and publishes sim time.
     sim.start()
     n0 = len(probe.clock)

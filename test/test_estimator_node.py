@@ -153,10 +153,10 @@ def test_converges_and_publishes_rep105_state(harness: Harness) -> None:
     assert np.sqrt(d.twist_covariance[5, 5]) < 0.01
     assert all(all_finite(m) for m in harness.states)
     assert wait_for(lambda: harness.last_diag()["level"] == diagnostics.OK, 3.0)
-    assert harness.last_diag()["message"] == "converged"
+    assert harness.last_diag()["values"]["converged"] is True
     # while converging, WARN with the std values
     warns = [dg for dg in harness.diags if dg["level"] == diagnostics.WARN
-             and dg["message"] == "converging"]
+             and dg["values"].get("converged") is False]
     assert warns and "position_std" in warns[0]["values"]
     assert "angular_velocity_std" in warns[0]["values"]
 
@@ -182,12 +182,11 @@ def test_bad_input_and_outliers_reported_node_keeps_running(harness: Harness) ->
         assert wait_for(lambda nd=nd: len(harness.diags) > nd, 3.0)
         dg = harness.last_diag()
         assert dg["level"] == diagnostics.ERROR, (status, dg)
-        assert dg["message"].startswith("bad input"), dg
-        assert status in dg["message"], (status, dg["message"])
+        assert dg["values"]["status"] == status, dg
     nd = len(harness.diags)
     harness.send(t, good.position, good.orientation, frame="map")
     assert wait_for(lambda: len(harness.diags) > nd, 3.0)
-    assert "frame" in harness.last_diag()["message"]
+    assert harness.last_diag()["values"]["status"] == "wrong_frame"
     # a 1 m jump: rejected as an outlier (WARN), no state published, estimate unaffected
     n_states = len(harness.states)
     before = odometry_from_msg(harness.states[-1])
@@ -195,7 +194,7 @@ def test_bad_input_and_outliers_reported_node_keeps_running(harness: Harness) ->
     harness.send(t, good.position + np.array([1.0, 0.0, 0.0]), good.orientation)
     assert wait_for(lambda: len(harness.diags) > nd, 3.0)
     assert harness.last_diag()["level"] == diagnostics.WARN
-    assert "outlier" in harness.last_diag()["message"]
+    assert harness.last_diag()["values"]["status"] == "outlier"
     assert len(harness.states) == n_states
     # the node keeps running: the next good measurement is fused and published
     harness.send(t, good.position, good.orientation)

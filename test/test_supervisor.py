@@ -418,9 +418,9 @@ def gate(**over) -> PredictionGate:
 
 
 def test_gate_searches_converged_fresh_estimates_at_the_period():
-    g = gate(**{"capture.prediction_period": 0.5})
+    g = gate(**{"capture.prediction_period": 0.5, "capture.estimate_timeout": 5.0})
     assert g.on_estimate(10.0, 10.0, 0.5, 0.1).code is StatusCode.ESTIMATE_NOT_CONVERGED
-    assert g.on_estimate(10.0, 5.0, 1e-3, 1e-5).code is StatusCode.ESTIMATE_STALE
+    assert g.on_estimate(10.0, 10.0 - 5.5, 1e-3, 1e-5).code is StatusCode.ESTIMATE_STALE
     w = g.on_estimate(10.0, 10.0, 1e-3, 1e-5)
     assert isinstance(w, SearchWindow) and w.t_ref == T0  # propagated to t0 before t0
     assert (w.lead, w.horizon) == (1.0, 12.0)

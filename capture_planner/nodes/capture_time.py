@@ -27,9 +27,10 @@ world, m) with the target attitude; twist in the child frame (REP 105): grasp po
 rotated into the target axes [m/s] and the target body angular velocity [rad/s].
 
 ``/diagnostics`` (status ``capture_time``): the typed ``code`` (``capture_msgs_py.status``), t_f,
-beta, cos beta, status, feasibility, grasp point, runner-ups; WARN while the estimate has not converged or for degenerate motion (grasp point on the
-rotation axis / not rotating: the earliest reachable instant is published, finite), ERROR for an
-unreachable result (nothing published) or an invalid estimate.  Never publishes NaN.
+beta, cos beta, status, feasibility, grasp point, runner-ups; WARN while the estimate has not
+converged or for degenerate motion (grasp point on the rotation axis / not rotating: the
+earliest reachable instant is published, finite), ERROR for an unreachable result (nothing
+published) or an invalid estimate.  Never publishes NaN.
 
 Reachability (node-local ``capture.reachability``): ``"check"`` (default) searches without the
 workspace predicate (fast: ~30 ms) and checks the chosen grasp point with

@@ -32,6 +32,7 @@ from capture_msgs_py import (
     yaw_to_quaternion,
 )
 from capture_msgs_py.frames import BASE_LINK, TARGET, WORLD
+from capture_msgs_py.status import RunStatus, SimCode
 from capture_msgs_py.topics import (
     BASE_ODOM,
     BASE_REACTION_WRENCH,
@@ -79,7 +80,8 @@ class DynamicsSim(Node):
         try:
             self.world = CaptureWorld(self.scenario)
         except (ValueError, FloatingPointError) as exc:
-            self.diag.publish(diagnostics.ERROR, f"cannot build the simulation: {exc}")
+            self.diag.publish(diagnostics.ERROR, f"cannot build the simulation: {exc}",
+                              code=SimCode.BAD_SCENARIO)
             self.get_logger().error(f"cannot build the simulation: {exc}")
             return
         self.joint_names = self.world.model.joint_names
@@ -129,12 +131,13 @@ class DynamicsSim(Node):
                 world.command(cmd)
             self.trajectories_accepted += 1
             self.diag.publish(diagnostics.OK, "tracking trajectory", start=cmd.start, end=cmd.end,
-                              accepted=self.trajectories_accepted)
+                              accepted=self.trajectories_accepted, code=SimCode.TRACKING)
         except (TrajectoryError, ValueError) as exc:
             self.trajectories_rejected += 1
             self.get_logger().warning(f"trajectory rejected: {exc}")
             self.diag.publish(diagnostics.ERROR, f"trajectory rejected: {exc}",
-                              rejected=self.trajectories_rejected, stamp_verdict=verdict)
+                              rejected=self.trajectories_rejected, stamp_verdict=verdict,
+                              code=SimCode.TRAJECTORY_REJECTED)
 
     # -- stepping thread ----------------------------------------------------------------------------
     def start(self) -> None:
@@ -174,7 +177,8 @@ class DynamicsSim(Node):
                             next_meas += meas_period
                     self._publish(world)
             except FloatingPointError as exc:
-                self.diag.publish(diagnostics.ERROR, str(exc))
+                self.diag.publish(diagnostics.ERROR, str(exc), code=SimCode.DIVERGED,
+                                  outcome=RunStatus.ERROR.value)
                 self.finished.set()
                 return
             if world.outcome is not None and not reported:
@@ -183,7 +187,8 @@ class DynamicsSim(Node):
             if (reported and world.t >= world.outcome.time + stop_after) or world.t >= t_timeout:
                 if not reported:
                     self.diag.publish(diagnostics.ERROR, "timeout: no capture",
-                                      sim_time=world.t, trajectories=self.trajectories_accepted)
+                                      sim_time=world.t, trajectories=self.trajectories_accepted,
+                                      code=SimCode.TIMEOUT, outcome=RunStatus.TIMEOUT.value)
                 self.finished.set()
                 return
             # Pace: sim time advances rtf times faster than wall time.  When the machine cannot
@@ -233,7 +238,9 @@ class DynamicsSim(Node):
         assert o is not None
         level = diagnostics.OK if o.captured else diagnostics.ERROR
         text = "captured" if o.captured else f"missed by {o.miss_distance * 100:.1f} cm"
-        self.diag.publish(level, text, capture_time=o.time, miss_distance=o.miss_distance,
+        outcome = RunStatus.CAPTURED if o.captured else RunStatus.MISSED
+        self.diag.publish(level, text, code=SimCode.CAPTURE, outcome=outcome.value,
+                          capture_time=o.time, miss_distance=o.miss_distance,
                           relative_speed=o.relative_speed, cos_beta=o.cos_beta,
                           captured=o.captured,
                           max_base_attitude_change=world.log.max_base_attitude_change,

@@ -82,9 +82,12 @@ class _Monitor:
 
     def __init__(self, node: Any) -> None:
         from capture_msgs_py import TOPICS, diagnostics
+        from capture_msgs_py import status as status_codes
         from capture_msgs_py.topics import CAPTURE_PREDICTION, DIAGNOSTICS
 
         self.node = node
+        self.ready: set[str] = set()  # nodes that said code = ready
+        self._codes = status_codes
         self.statuses: dict[str, dict[str, Any]] = {}
         self.outcome: dict[str, Any] | None = None
         self.prediction_stamp: float | None = None
@@ -103,12 +106,16 @@ class _Monitor:
             d = self._diagnostics.status_to_dict(status)
             self.statuses[status.name] = d
             values = d.get("values", {})
-            if status.name == "dynamics_sim" and "miss_distance" in values:
-                self.outcome = dict(values, message=d.get("message"), level=d.get("level"))
-                self.done.set()
-            elif status.name == "dynamics_sim" and d.get("message", "").startswith("timeout"):
+            status_codes = self._codes
+            code = values.get(status_codes.CODE)
+            if code == status_codes.StatusCode.READY:
+                self.ready.add(status.name)
+            if status.name == "dynamics_sim" and code in (status_codes.SimCode.CAPTURE,
+                                                          status_codes.SimCode.TIMEOUT,
+                                                          status_codes.SimCode.DIVERGED):
+                captured = values.get(status_codes.OUTCOME) == status_codes.RunStatus.CAPTURED
                 self.outcome = dict(values, message=d.get("message"), level=d.get("level"),
-                                    captured=False)
+                                    captured=captured)
                 self.done.set()
 
 
@@ -313,9 +320,8 @@ def _wait_ready(monitor: _Monitor, timeout: float,
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         st = monitor.statuses
-        planner = st.get("planner", {})
         _startup_failure(monitor, children)
-        if all(n in st for n in READY_NODES) and planner.get("message", "").startswith("ready"):
+        if all(n in st for n in READY_NODES) and "planner" in monitor.ready:
             return
         time.sleep(0.05)
     missing = [n for n in READY_NODES if n not in monitor.statuses]
