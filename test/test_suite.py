@@ -88,7 +88,9 @@ def test_replay_into_a_fresh_planner_reproduces_the_trajectory(run, ros_context,
 
     recorded = read_run(run.bag).plan
     assert recorded is not None
-    planner = Planner(context=ros_context, cli_args=planner_args())
+    # replans during the approach depend on the timing: replay the committed plan's inputs only
+    planner = Planner(context=ros_context, cli_args=planner_args() + [
+        "-p", "planner.replan:=false"])
     probe = Node("replay_probe", context=ros_context)
     got: list = []
     spec = TOPICS[PLANNER_TRAJECTORY]
@@ -114,7 +116,8 @@ def test_replay_into_a_fresh_planner_reproduces_the_trajectory(run, ros_context,
         planner.close()
         planner.destroy_node()
         probe.destroy_node()
-    replayed = trajectory_from_msg([m for m in got if len(m.points) > 1][-1])
+    replayed = trajectory_from_msg([m for m in got if len(m.points) > 1
+                                    and trajectory_from_msg(m).start <= recorded.start + 1e-6][-1])
     # Same boundary -> same plan (warm starts may differ: compare to solver accuracy).
     assert replayed.start == pytest.approx(recorded.start, abs=1e-6)
     np.testing.assert_allclose(replayed.times, recorded.times, atol=1e-9)
@@ -125,3 +128,22 @@ def test_replay_into_a_fresh_planner_reproduces_the_trajectory(run, ros_context,
 def planner_args() -> list[str]:
     return ["--ros-args", "--params-file", str(CONFIG), "-p", "use_sim_time:=true",
             "-p", f"config_file:={CONFIG}"]
+
+
+def test_headless_run_gives_the_same_capture_on_the_same_seed(run: SuiteResult) -> None:
+    """capture-sim's loop (no DDS, same measurements for the same seed) captures like the suite:
+    the same t_f and a miss that differs by no more than the sensing allows (3x the estimator's
+    own sigma of the grasp point at the last plan; the timing of replans differs)."""
+    from capture_planner.core.loop import HeadlessRunner, RunStatus
+
+    s = load_scenario(CONFIG)
+    with HeadlessRunner(s) as runner:
+        headless = runner.run(int(s["sim.seed"]))
+    o = run.outcome
+    assert o is not None and headless.status == RunStatus.CAPTURED, headless
+    assert o["outcome"] == RunStatus.CAPTURED
+    assert headless.t_f == pytest.approx(o["capture_time"], abs=0.02)
+    assert abs(headless.miss_distance - o["miss_distance"]) <= 3 * headless.grasp_sigma
+    assert headless.cos_beta == pytest.approx(o["cos_beta"], abs=1e-3)
+    assert headless.max_base_attitude_change == pytest.approx(o["max_base_attitude_change"],
+                                                              rel=0.1)

@@ -4,7 +4,8 @@ Two deciders share this module; the ROS nodes and the headless run (``core.loop`
 their inputs and carry out the actions they return:
 
 * :class:`PredictionGate` (the capture-time search's decisions): which target estimates are
-  searched (converged, not stale, at most every ``capture.prediction_period``), with which window
+  searched (converged, not older than ``capture.estimate_timeout``, at most every
+  ``capture.prediction_period``, from ``capture.search_ahead`` before t0), with which window
   (the whole ``[now + capture.lead_time, now + capture.horizon]`` before a plan is committed; only
   ``capture.refine_window`` around the committed t_f afterwards, so the search refines the
   committed opportunity and never jumps to another one), and which results are published (the
@@ -111,6 +112,7 @@ class Level(IntEnum):
 class StatusCode(StrEnum):
     """What a :class:`Status` action reports (programs compare these, never the text)."""
 
+    STARTING = "starting"    # a node building its solver (not ready yet)
     READY = "ready"
     WAITING_FOR_PREDICTION = "waiting_for_prediction"
     WAITING_FOR_JOINT_STATE = "waiting_for_joint_state"

@@ -89,7 +89,7 @@ class Planner(Node):
                           (BASE_ODOM, self._on_base)):
             spec = TOPICS[topic]
             self.create_subscription(spec.msg_type, spec.name, cb, spec.qos)
-        self._status(sv.Status(sv.Level.WARN, sv.StatusCode.WAITING_FOR_PREDICTION,
+        self._status(sv.Status(sv.Level.WARN, sv.StatusCode.STARTING,
                                "building the optimal control problem"))
         # Build (and warm up) the solver off the executor so start-up stays responsive.
         self._ready: Future = self._pool.submit(self._build)

@@ -44,6 +44,7 @@ class RunData:
     wrench_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     wrench_torque: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     plan: Any = None
+    replans: list[Any] = field(default_factory=list)  # trajectories replanned during the approach
     prediction: Any = None
     outcome: dict[str, Any] | None = None
     statuses: dict[str, dict[str, Any]] = field(default_factory=dict)
@@ -88,7 +89,13 @@ def read_run(bag: str | Path) -> RunData:
             wt.append(_stamp(msg))
             wtq.append([w.x, w.y, w.z])
         elif m.topic == "/planner/trajectory" and len(msg.points) > 1:  # not a hold command
-            run.plan = trajectory_from_msg(msg)
+            traj = trajectory_from_msg(msg)
+            # the committed plan: the last one starting where the first did (replans during the
+            # approach start later and go to ``replans``)
+            if run.plan is None or traj.start <= run.plan.start + 1e-9:
+                run.plan = traj
+            else:
+                run.replans.append(traj)
         elif m.topic == "/capture/prediction":
             run.prediction = odometry_from_msg(msg, twist_in_world=True)
         elif m.topic == "/diagnostics":
