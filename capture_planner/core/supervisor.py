@@ -114,6 +114,7 @@ class StatusCode(StrEnum):
 
     STARTING = "starting"    # a node building its solver (not ready yet)
     READY = "ready"
+    FAILED_TO_START = "failed_to_start"
     WAITING_FOR_PREDICTION = "waiting_for_prediction"
     WAITING_FOR_JOINT_STATE = "waiting_for_joint_state"
     WAITING_FOR_PLAN_WINDOW = "waiting_for_plan_window"   # before t0 - planner.plan_ahead

@@ -98,7 +98,12 @@ class Planner(Node):
     def _build(self) -> None:
         assert self.scenario is not None
         t = time.perf_counter()
-        self.planner = PlannerProcess(self.scenario, on_status=self._on_planner_status)
+        try:
+            self.planner = PlannerProcess(self.scenario, on_status=self._on_planner_status)
+        except Exception as exc:
+            self._status(sv.Status(sv.Level.ERROR, sv.StatusCode.FAILED_TO_START,
+                                   f"planner could not start: {exc}"))
+            raise
         self._status(sv.Status(sv.Level.OK, sv.StatusCode.READY,
                                "ready, waiting for a capture prediction",
                                {"build_time_s": time.perf_counter() - t}))
