@@ -137,6 +137,11 @@ class Planner(Node):
         return None if js is None else (js.stamp, js.positions, js.velocities)
 
     @property
+    def _pending(self) -> sv.RequestPlan | None:
+        """The plan request in flight (None: none)."""
+        return self.supervisor.pending if self.supervisor is not None else None
+
+    @property
     def _base_pose(self) -> np.ndarray | None:
         b = self.supervisor.base if self.supervisor is not None else None
         return None if b is None else b.pose
