@@ -74,6 +74,7 @@ class Planner(Node):
         self.published: list[Any] = []  # (start, end) of published plans, for tests
         self.last_result: Plan | None = None
         self.planner: PlannerProcess | None = None
+        self._starting: PlannerProcess | None = None
         self.supervisor: sv.Supervisor | None = None
         self.time_policy = node_time_policy(self.scenario)
         if self.scenario is None:
@@ -99,7 +100,11 @@ class Planner(Node):
         assert self.scenario is not None
         t = time.perf_counter()
         try:
-            self.planner = PlannerProcess(self.scenario, on_status=self._on_planner_status)
+            # Kept apart until ready: close() can stop a start in progress (Ctrl-C during start-up).
+            self._starting = PlannerProcess(self.scenario, on_status=self._on_planner_status,
+                                            start=False)
+            self._starting.start()
+            self.planner, self._starting = self._starting, None
         except Exception as exc:
             self._status(sv.Status(sv.Level.ERROR, sv.StatusCode.FAILED_TO_START,
                                    f"planner could not start: {exc}"))
@@ -120,14 +125,15 @@ class Planner(Node):
             self.diag.publish(diagnostics.ERROR, f"planning process failed: {detail}",
                               planner_process=status.value, restarts=restarts)
         elif status is PlannerProcessStatus.READY and self.planner is not None:
-            self.diag.publish(diagnostics.OK, "planning process restarted: re-planning the "
-                              "request in flight", planner_process=status.value,
+            self.diag.publish(diagnostics.OK, "planning process restarted (a request in "
+                              "flight is planned again)", planner_process=status.value,
                               restarts=restarts + 1)
 
     def close(self) -> None:
-        if self.planner is not None:
-            self.planner.on_status = None
-            self.planner.close()
+        for process in (self.planner, self._starting):
+            if process is not None:
+                process.on_status = None
+                process.close()
         self._pool.shutdown(wait=False, cancel_futures=True)
 
     # -- state for tests ---------------------------------------------------------------------
