@@ -9,34 +9,39 @@
     minimum-reaction-torque optimal control, a free-floating simulator, MCAP recording and replay.
   </description>
   <maintainer email="capture-planner@example.com">capture_planner developers</maintainer>
-  <license>Apache-2.0</license>
+  <license file="LICENSE">Apache-2.0</license>
 
+  <!-- Every key resolves with rosdep: ROS packages by their Jazzy release, system keys by
+       rosdep's base.yaml / python.yaml (test/test_package_xml.py checks each against the
+       excerpt in test/fixtures/rosdep_keys.yaml). No RMW implementation is pinned: the package
+       runs on whichever rmw the workspace provides. -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>lifecycle_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>trajectory_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
-  <exec_depend>rmw_fastrtps_cpp</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-lxml</exec_depend>
-  <!-- Not in rosdep's base keys: installed from PyPI (requirements.txt pins them). -->
-  <exec_depend>python3-casadi-pip</exec_depend>
-  <exec_depend>python3-mcap-pip</exec_depend>
-  <exec_depend>python3-yourdfpy-pip</exec_depend>
+  <exec_depend>casadi-pip</exec_depend>
+  <!-- No rosdep key exists for these PyPI packages (none in base.yaml or python.yaml):
+       mcap, yourdfpy, dask, distributed, pyarrow, foxglove-sdk (runtime) and rosbags (tests).
+       Install them with `pip install -r requirements.txt` (exact versions pinned there). -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-pytest-timeout</test_depend>
-  <test_depend>python3-pinocchio</test_depend>
-  <test_depend>python3-rosbags-pip</test_depend>
-  <test_depend>ament_flake8</test_depend>
+  <test_depend>pinocchio</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

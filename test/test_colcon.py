@@ -6,6 +6,7 @@ index marks the package, and that each node starts from the installed tree and j
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -23,6 +24,11 @@ TOOLS = ("capture-suite", "capture-replay", "capture-report", "capture-plan")
 def install(tmp_path_factory: pytest.TempPathFactory) -> Path:
     base = tmp_path_factory.mktemp("colcon")
     colcon = Path(sys.executable).parent / "colcon"
+    if not colcon.is_file():  # a ROS machine: colcon from the system, not next to this python
+        found = shutil.which("colcon")
+        if found is None:
+            pytest.skip("colcon is not installed (neither next to this python nor on PATH)")
+        colcon = Path(found)
     env = dict(os.environ, PATH=f"{Path(sys.executable).parent}:{os.environ.get('PATH', '')}")
     proc = subprocess.run([str(colcon), "--log-base", str(base / "log"), "build",
                            "--base-paths", str(REPO), "--build-base", str(base / "build"),
@@ -92,6 +98,9 @@ def test_every_node_starts_from_the_install(install: Path, ros_context, wait_for
     assert all(c in (0, -signal.SIGINT, 130) for c in codes.values()), codes
 
 
+@pytest.mark.skipif(sys.prefix == sys.base_prefix, reason="needs the project's virtualenv "
+                    "(console scripts in .venv/bin); under colcon test the install tree's "
+                    "lib/capture_planner is checked by test_layout instead")
 def test_console_scripts_in_the_venv() -> None:
     """Here (no ros2cli) the same nodes and tools run as console scripts next to the venv's python
     (setup.cfg's script_dir is for colcon's lib/capture_planner layout only)."""
