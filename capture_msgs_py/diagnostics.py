@@ -3,6 +3,11 @@
 Levels are the integers ``OK=0, WARN=1, ERROR=2, STALE=3`` (the message stores them as one byte).
 Values are formatted as strings: floats with ``float_format`` (default ``.6g``), bools as
 ``true``/``false``; :func:`parse_value` turns them back into int/float/bool where possible.
+
+Names follow diagnostic_updater's convention: a status is named ``"<node name>: <task>"``
+(:func:`status_name`) and carries a ``hardware_id`` (here the node's fully qualified name, so two
+suites in two namespaces never share one); aggregators group by them.  Readers find a node's
+status with :func:`node_of` / :func:`by_node`, never by comparing whole names.
 """
 
 from __future__ import annotations
@@ -74,6 +79,26 @@ def level_of(status: DiagnosticStatus) -> int:
     return lv[0] if isinstance(lv, (bytes, bytearray)) else int(lv)
 
 
+#: Separator of diagnostic_updater's ``node: task`` status names.
+NAME_SEPARATOR = ": "
+
+
+def status_name(node_name: str, task: str) -> str:
+    """diagnostic_updater's status name for one task of a node: ``"<node_name>: <task>"``."""
+    return f"{node_name}{NAME_SEPARATOR}{task}"
+
+
+def node_of(name: str) -> str:
+    """The node part of a ``node: task`` status name (the whole name when it has no task)."""
+    return name.split(NAME_SEPARATOR, 1)[0]
+
+
+def task_of(name: str) -> str:
+    """The task part of a ``node: task`` status name ("" when it has none)."""
+    parts = name.split(NAME_SEPARATOR, 1)
+    return parts[1] if len(parts) == 2 else ""
+
+
 def make_status(name: str, level: int = OK, message: str = "",
                 values: Mapping[str, Any] | None = None, hardware_id: str = "",
                 float_format: str = ".6g") -> DiagnosticStatus:
@@ -101,6 +126,8 @@ def status_to_dict(status: DiagnosticStatus, parse: bool = True) -> dict[str, An
     lv = level_of(status)
     return {
         "name": status.name,
+        "node": node_of(status.name),
+        "task": task_of(status.name),
         "level": lv,
         "level_name": LEVEL_NAMES.get(lv, str(lv)),
         "message": status.message,
@@ -122,6 +149,12 @@ def parse_array(msg: DiagnosticArray, parse: bool = True) -> dict[str, dict[str,
     return out
 
 
+def by_node(msg: DiagnosticArray, parse: bool = True) -> dict[str, dict[str, Any]]:
+    """Like :func:`parse_array`, keyed by the node part of each ``node: task`` name (the last status
+    of a node wins when it reports several tasks)."""
+    return {d["node"]: d for d in parse_array(msg, parse).values()}
+
+
 def worst_level(levels: Iterable[int]) -> int:
     """Most severe of some levels (STALE counts as worse than ERROR); OK for none."""
     order = {OK: 0, WARN: 1, ERROR: 2, STALE: 3}
@@ -139,6 +172,7 @@ def is_finite_number(value: Any) -> bool:
 
 __all__ = [
     "OK", "WARN", "ERROR", "STALE", "LEVEL_NAMES", "format_value", "parse_value", "level_of",
-    "make_status", "make_array", "status_to_dict", "parse_array", "worst_level",
+    "make_status", "make_array", "status_to_dict", "parse_array", "by_node", "worst_level",
+    "NAME_SEPARATOR", "status_name", "node_of", "task_of",
     "is_finite_number",
 ]

@@ -87,7 +87,7 @@ class Harness:
             self.predictions.append(msg)
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
-        parsed = diagnostics.parse_array(msg)
+        parsed = diagnostics.by_node(msg)
         if "capture_time" in parsed:
             with self.lock:
                 self.diags.append(parsed["capture_time"])

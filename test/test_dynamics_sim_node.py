@@ -55,7 +55,7 @@ class Probe:
 
     def _diag(self, msg) -> None:
         for st in msg.status:
-            if st.name == "dynamics_sim":
+            if diagnostics.node_of(st.name) == "dynamics_sim":
                 self.statuses.append(diagnostics.status_to_dict(st))
 
 

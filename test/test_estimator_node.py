@@ -66,7 +66,7 @@ class Harness:
             self.states.append(msg)
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
-        parsed = diagnostics.parse_array(msg)
+        parsed = diagnostics.by_node(msg)
         if "target_estimator" in parsed:
             with self.lock:
                 self.diags.append(parsed["target_estimator"])

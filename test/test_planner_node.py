@@ -109,7 +109,7 @@ class Harness:
             self.trajectories.append(msg)
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
-        st = diagnostics.parse_array(msg).get("planner")
+        st = diagnostics.by_node(msg).get("planner")
         if st is not None:
             with self.lock:
                 self.diags.append(st)

@@ -106,7 +106,7 @@ class CaptureTime(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        self.diag = DiagnosticsPublisher(self, NODE_NAME)
+        self.diag = DiagnosticsPublisher(self, "capture time prediction")
         self.scenario = load_node_scenario(self, self.diag)
         sv = self.scenario
         self.reach_mode = str(scenario_value(sv, "capture.reachability"))

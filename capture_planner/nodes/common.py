@@ -111,13 +111,17 @@ def create_topic_publisher(node: Node, topic: str) -> _CountingPublisher:
 class DiagnosticsPublisher:
     """Publishes one node's status on /diagnostics: level, message and key-values.
 
+    The status is named ``"<node name>: <task>"`` with the node's fully qualified name as
+    ``hardware_id``, as diagnostic_updater does (``capture_msgs_py.diagnostics.status_name``).
+
     Every ``publish`` states the whole status (values replace the previous ones).  A steady
     (wall-clock) heartbeat republishes the current status every ``heartbeat_s``, so a late
     subscriber learns it too and it flows before sim time starts."""
 
-    def __init__(self, node: Node, name: str, heartbeat_s: float = 1.0) -> None:
+    def __init__(self, node: Node, task: str, heartbeat_s: float = 1.0) -> None:
         self.node = node
-        self.name = name
+        self.name = diagnostics.status_name(node.get_name(), task)
+        self.hardware_id = node.get_fully_qualified_name()
         self.publisher = create_topic_publisher(node, DIAGNOSTICS)
         self.level = diagnostics.OK
         self.message = "starting"
@@ -147,7 +151,8 @@ class DiagnosticsPublisher:
 
     def _send(self) -> None:
         with self._lock:
-            status = diagnostics.make_status(self.name, self.level, self.message, self.values)
+            status = diagnostics.make_status(self.name, self.level, self.message, self.values,
+                                             hardware_id=self.hardware_id)
         stamp = self.node.get_clock().now().nanoseconds * 1e-9  # make_array takes seconds
         self.publisher.publish(diagnostics.make_array(stamp, [status]))
 

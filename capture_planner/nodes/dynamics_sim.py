@@ -63,7 +63,7 @@ class DynamicsSim(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("dynamics_sim", **kwargs)
-        self.diag = DiagnosticsPublisher(self, "dynamics_sim")
+        self.diag = DiagnosticsPublisher(self, "simulation")
         self.declare_parameter("publish_rate", 10.0)
         self.declare_parameter("autostart", True)
         self.declare_parameter("stop_after_capture", 1.0)

@@ -81,7 +81,7 @@ class Planner(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("planner", **kwargs)
-        self.diag = DiagnosticsPublisher(self, "planner")
+        self.diag = DiagnosticsPublisher(self, "planning")
         self.scenario = load_node_scenario(self, self.diag)
         self._lock = threading.Lock()
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="planner-solve")

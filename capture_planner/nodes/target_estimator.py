@@ -57,7 +57,7 @@ class TargetEstimator(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        self.diag = DiagnosticsPublisher(self, NODE_NAME)
+        self.diag = DiagnosticsPublisher(self, "target estimation")
         self.scenario = load_node_scenario(self, self.diag)
         self.stale_timeout = float(scenario_value(self.scenario, "estimator.stale_timeout"))
         self.time_policy = node_time_policy(self.scenario)

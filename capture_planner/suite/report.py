@@ -94,8 +94,8 @@ def read_run(bag: str | Path) -> RunData:
         elif m.topic == "/diagnostics":
             for st in msg.status:
                 d = diagnostics.status_to_dict(st)
-                run.statuses[st.name] = d
-                if st.name == "dynamics_sim" and "miss_distance" in d.get("values", {}):
+                run.statuses[d["node"]] = d
+                if d["node"] == "dynamics_sim" and "miss_distance" in d.get("values", {}):
                     run.outcome = d["values"]
     run.joint_t, run.joint_pos, run.joint_eff = np.array(jt), np.array(jp), np.array(je)
     run.base_t, run.base_xy, run.base_yaw = np.array(bt), np.array(bxy).reshape(-1, 3), \

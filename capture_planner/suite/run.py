@@ -101,12 +101,12 @@ class _Monitor:
     def _on_diagnostics(self, msg: Any) -> None:
         for status in msg.status:
             d = self._diagnostics.status_to_dict(status)
-            self.statuses[status.name] = d
+            self.statuses[d["node"]] = d
             values = d.get("values", {})
-            if status.name == "dynamics_sim" and "miss_distance" in values:
+            if d["node"] == "dynamics_sim" and "miss_distance" in values:
                 self.outcome = dict(values, message=d.get("message"), level=d.get("level"))
                 self.done.set()
-            elif status.name == "dynamics_sim" and d.get("message", "").startswith("timeout"):
+            elif d["node"] == "dynamics_sim" and d.get("message", "").startswith("timeout"):
                 self.outcome = dict(values, message=d.get("message"), level=d.get("level"),
                                     captured=False)
                 self.done.set()
