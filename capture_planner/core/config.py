@@ -143,23 +143,41 @@ class Param:
     check: Callable[[Any], str | None] | None = None  # returns an error text or None
 
 
-def _positive(v: Any) -> str | None:
-    return None if v > 0 else "must be > 0"
+@dataclass(frozen=True)
+class Bound:
+    """A numeric range check: ``lower < v`` (``strict``) or ``lower <= v``, and ``v <= upper``.
+    Nodes turn it into the parameter's ROS range (FloatingPointRange / IntegerRange)."""
+
+    lower: float
+    strict: bool = False
+    upper: float = math.inf
+    text: str = ""
+
+    def __call__(self, v: Any) -> str | None:
+        ok = (v > self.lower if self.strict else v >= self.lower) and v <= self.upper
+        return None if ok else self.text
 
 
-def _non_negative(v: Any) -> str | None:
-    return None if v >= 0 else "must be >= 0"
+@dataclass(frozen=True)
+class OneOf:
+    """A string choice check; ``options`` are the allowed values."""
+
+    options: tuple[str, ...]
+
+    def __call__(self, v: Any) -> str | None:
+        return None if v in self.options else f"must be one of {', '.join(self.options)}"
+
+
+_positive = Bound(0.0, strict=True, text="must be > 0")
+_non_negative = Bound(0.0, text="must be >= 0")
 
 
 def _all_non_negative(v: Any) -> str | None:
     return None if all(x >= 0 for x in v) else "all entries must be >= 0"
 
 
-def _one_of(*options: str) -> Callable[[Any], str | None]:
-    def check(v: Any) -> str | None:
-        return None if v in options else f"must be one of {', '.join(options)}"
-
-    return check
+def _one_of(*options: str) -> OneOf:
+    return OneOf(tuple(options))
 
 
 SCHEMA: tuple[Param, ...] = (
@@ -306,7 +324,7 @@ SCHEMA: tuple[Param, ...] = (
     Param("sim.real_time_factor", "double", 20.0, "Sim time per wall time.", check=_positive),
     Param("sim.max_duty", "double", 0.5, "Largest fraction of wall time the simulator thread "
           "computes when it cannot keep the real-time factor (the rest goes to the nodes sharing "
-          "its process); 1: no rest.", check=lambda v: None if 0 < v <= 1 else "must be in (0, 1]"),
+          "its process); 1: no rest.", check=Bound(0.0, strict=True, upper=1.0, text="must be in (0, 1]")),
     Param("sim.observation_time", "double", 3.0, "Target observation before t0 [s].",
           check=_non_negative),
     Param("sim.sensor_noise", "double", 0.02, "Target position measurement noise std [m].",
@@ -358,6 +376,14 @@ SCHEMA: tuple[Param, ...] = (
 )
 
 SCHEMA_BY_KEY: dict[str, Param] = {p.key: p for p in SCHEMA}
+
+#: Keys a running node re-reads, so they may be changed at runtime (``ros2 param set``): every
+#: other key is read once at start-up and declared read-only.  The planner applies the sampling
+#: keys by rebuilding its planning process before the next plan, the tolerances at the next use.
+RUNTIME_KEYS: frozenset[str] = frozenset({
+    "planner.samples", "planner.sampler", "planner.seed", "planner.sigma_initial",
+    "planner.sigma_final", "planner.replan_tolerance", "planner.start_delay",
+})
 
 
 def flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -416,6 +442,13 @@ def _coerce(p: Param, value: Any) -> Any:
         if err:
             raise bad(err)
     return value
+
+
+def check_value(key: str, value: Any) -> Any:
+    """Check and convert one value of a schema key; ConfigError naming the key when it is bad."""
+    if key not in SCHEMA_BY_KEY:
+        raise ConfigError(f"config key '{key}': unknown key (not in the scenario schema)")
+    return _coerce(SCHEMA_BY_KEY[key], value)
 
 
 def validate(flat: dict[str, Any]) -> dict[str, Any]:

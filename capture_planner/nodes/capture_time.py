@@ -107,7 +107,7 @@ class CaptureTime(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
         self.diag = DiagnosticsPublisher(self, "capture time prediction")
-        self.scenario = load_node_scenario(self, self.diag)
+        self.scenario = load_node_scenario(self, self.diag, required=("scenario.urdf",))
         sv = self.scenario
         self.reach_mode = str(scenario_value(sv, "capture.reachability"))
         self.t_f_tolerance = float(scenario_value(sv, "capture.t_f_tolerance"))

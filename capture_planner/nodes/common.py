@@ -17,44 +17,22 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 
 from capture_msgs_py import TOPICS, diagnostics
 from capture_msgs_py.topics import DIAGNOSTICS
 from capture_planner.core.config import SCHEMA, SCHEMA_BY_KEY, ConfigError, Scenario, scenario_from_dict
 from capture_planner.core.time_policy import TIME_POLICY_KEYS, StampCheck, TimePolicy
-
-_KIND_TO_TYPE = {
-    "double": ParameterType.PARAMETER_DOUBLE,
-    "int": ParameterType.PARAMETER_INTEGER,
-    "bool": ParameterType.PARAMETER_BOOL,
-    "string": ParameterType.PARAMETER_STRING,
-    "double_array": ParameterType.PARAMETER_DOUBLE_ARRAY,
-    "string_array": ParameterType.PARAMETER_STRING_ARRAY,
-}
-
-
-def declare_scenario_parameters(node: Node) -> None:
-    """Declare every scenario key as a typed, described parameter (plus ``config_file``)."""
-    if not node.has_parameter("config_file"):
-        node.declare_parameter("config_file", "", ParameterDescriptor(
-            description="Scenario file the parameters came from (resolves relative URDF paths).",
-            type=ParameterType.PARAMETER_STRING))
-    for p in SCHEMA:
-        if node.has_parameter(p.key):
-            continue
-        descriptor = ParameterDescriptor(description=p.description, type=_KIND_TO_TYPE[p.kind],
-                                         dynamic_typing=False)
-        default = p.default
-        if p.kind == "double_array" and len(default) == 0:
-            # An empty list has no type in rclpy: declare with the type and no default value.
-            node.declare_parameter(p.key, Parameter.Type.DOUBLE_ARRAY, descriptor)
-        else:
-            node.declare_parameter(p.key, default, descriptor)
+from capture_planner.nodes.parameters import (
+    MissingParameterError,
+    declare_scenario_parameters,
+    parameter_value,
+    print_node_help,
+    require,
+    wants_help,
+)
 
 
 def scenario_from_parameters(node: Node) -> Scenario:
@@ -62,10 +40,7 @@ def scenario_from_parameters(node: Node) -> Scenario:
     values, naming the key)."""
     flat: dict[str, Any] = {}
     for p in SCHEMA:
-        param = node.get_parameter(p.key)
-        if param.type_ == Parameter.Type.NOT_SET:
-            continue
-        value = param.value
+        value = parameter_value(node, p.key)
         if p.kind == "double_array":
             value = [float(x) for x in value]
         flat[p.key] = value
@@ -157,9 +132,13 @@ class DiagnosticsPublisher:
         self.publisher.publish(diagnostics.make_array(stamp, [status]))
 
 
-def load_node_scenario(node: Node, diag: DiagnosticsPublisher | None = None) -> Scenario | None:
-    """Declare and read the scenario; on a bad value log and publish ERROR and return None."""
+def load_node_scenario(node: Node, diag: DiagnosticsPublisher | None = None,
+                       required: tuple[str, ...] = ()) -> Scenario | None:
+    """Declare and read the scenario; on a bad value log and publish ERROR and return None.
+    ``required``: keys the node cannot run without; unset, they raise MissingParameterError
+    (``spin_node`` prints it as one line)."""
     declare_scenario_parameters(node)
+    require(node, required)
     try:
         return scenario_from_parameters(node)
     except ConfigError as exc:
@@ -212,17 +191,24 @@ def report_stamp(diag: DiagnosticsPublisher, check: StampCheck) -> None:
 
 
 def spin_node(make_node: Callable[[], Node], args: list[str] | None = None) -> None:
-    """Standard ``main``: check the parameter files (the whole scenario, with the bounded YAML
-    reader, before rcl parses them), init, build the node, spin on a multi-threaded executor,
-    clean shutdown on Ctrl-C.  A configuration error is one line on stderr and exit code 2."""
+    """Standard ``main``: ``--help``; check the parameter files (the whole scenario, with the
+    bounded YAML reader, before rcl parses them), init, build the node, spin on a multi-threaded
+    executor, clean shutdown on Ctrl-C.  A configuration error (a bad value, or a key the node
+    cannot run without) is one line on stderr and exit code 2."""
     from rclpy.exceptions import ParameterException
 
     from capture_planner.core.config import load_scenario
     from capture_planner.core.preflight import check_scenario
 
+    argv = list(sys.argv if args is None else args)
+    if wants_help(argv):
+        module = sys.modules.get(getattr(make_node, "__module__", ""), None)
+        prog = Path(argv[0]).name if argv else getattr(make_node, "__name__", "node")
+        print_node_help(prog, getattr(module, "__doc__", None))
+        return
     global _PROCESS_EXITS_ON_CONFIG_ERROR
     _PROCESS_EXITS_ON_CONFIG_ERROR = True
-    for path in params_files(list(sys.argv if args is None else args)):
+    for path in params_files(argv):
         try:
             check_scenario(load_scenario(path))
         except ConfigError as exc:
@@ -235,6 +221,8 @@ def spin_node(make_node: Callable[[], Node], args: list[str] | None = None) -> N
     try:
         try:
             node = make_node()
+        except MissingParameterError as exc:
+            _config_exit(str(exc))
         except (ConfigError, ParameterException) as exc:
             _config_exit(f"bad parameters: {exc}")
         if getattr(node, "config_error", None):

@@ -53,6 +53,7 @@ from capture_planner.nodes.common import (
     node_time_policy,
     spin_node,
 )
+from capture_planner.nodes.parameters import declare_node_parameter
 
 
 class DynamicsSim(Node):
@@ -64,10 +65,14 @@ class DynamicsSim(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("dynamics_sim", **kwargs)
         self.diag = DiagnosticsPublisher(self, "simulation")
-        self.declare_parameter("publish_rate", 10.0)
-        self.declare_parameter("autostart", True)
-        self.declare_parameter("stop_after_capture", 1.0)
-        self.scenario = load_node_scenario(self, self.diag)
+        declare_node_parameter(self, "publish_rate", 10.0, "Rate of the state topics and /clock "
+                               "[Hz, sim time].", lower=1e-3)
+        declare_node_parameter(self, "autostart", True, "Start stepping at construction; setting "
+                               "it true later starts a waiting simulator.", read_only=False)
+        declare_node_parameter(self, "stop_after_capture", 1.0, "Keep simulating this long after "
+                               "the capture [s, sim time].", lower=0.0)
+        self.scenario = load_node_scenario(self, self.diag, required=("scenario.urdf",
+                                                                      "initial.joint_positions"))
         self.time_policy = node_time_policy(self.scenario)
         self._lock = threading.Lock()
         self._stop = threading.Event()

@@ -82,7 +82,7 @@ class Planner(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("planner", **kwargs)
         self.diag = DiagnosticsPublisher(self, "planning")
-        self.scenario = load_node_scenario(self, self.diag)
+        self.scenario = load_node_scenario(self, self.diag, required=("scenario.urdf",))
         self._lock = threading.Lock()
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="planner-solve")
         self._job: Future | None = None
@@ -139,6 +139,26 @@ class Planner(Node):
             self.diag.publish(diagnostics.OK, "planning process restarted (a request in "
                               "flight is planned again)", planner_process=status.value,
                               restarts=restarts + 1)
+
+    #: Runtime parameters the planning process compiles in: changing one rebuilds it.
+    PROCESS_KEYS = frozenset({"planner.samples", "planner.sampler", "planner.seed",
+                              "planner.sigma_initial", "planner.sigma_final"})
+
+    def on_parameters_changed(self, changed: dict[str, Any]) -> None:
+        """New runtime parameter values (``nodes.parameters``; ``self.scenario`` already has
+        them): sampling settings rebuild the planning process before the next plan (queued behind
+        a running solve); tolerances and the start delay apply at their next use."""
+        if self.scenario is None or not self.PROCESS_KEYS & set(changed):
+            return
+        old = self.planner
+
+        def rebuild() -> None:
+            if old is not None:
+                old.close()
+            self._build()
+
+        self.diag.publish(diagnostics.WARN, "rebuilding the planning process for new parameters")
+        self._ready = self._pool.submit(rebuild)
 
     def close(self) -> None:
         for process in (self.planner, self._starting):

@@ -47,7 +47,8 @@ NODE_NAME = "target_estimator"
 
 def _declare(node: Node, name: str, default: Any, description: str) -> Any:
     if not node.has_parameter(name):
-        node.declare_parameter(name, default, ParameterDescriptor(description=description))
+        node.declare_parameter(name, default, ParameterDescriptor(description=description,
+                                                                     read_only=True))
     return node.get_parameter(name).value
 
 
