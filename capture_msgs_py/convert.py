@@ -473,6 +473,92 @@ def trajectory_from_msg(msg: JointTrajectory) -> TrajectoryData:
                           out["effort"], msg.header.frame_id)
 
 
+# ------------------------------------------------ trajectories for ros2_control's JTC
+#: Command interfaces of a ros2_control joint_trajectory_controller the planner can feed
+#: (the ``planner.command_interface`` key): which fields its trajectory points carry.
+COMMAND_INTERFACES = ("position", "velocity", "effort")
+#: time_from_start of the hold command's one point [s]: the controller moves to it from where the
+#: arm is within this time (a zero time would be a step).
+HOLD_TIME_FROM_START = 0.1
+
+
+def _check_interface(command_interface: str) -> None:
+    if command_interface not in COMMAND_INTERFACES:
+        raise ValueError(f"command interface must be one of {', '.join(COMMAND_INTERFACES)}, got "
+                         f"{command_interface!r}")
+
+
+def controller_trajectory_to_msg(joint_names: Sequence[str], start: float, now: float,
+                                 times: ArrayLike, positions: ArrayLike, velocities: ArrayLike,
+                                 accelerations: ArrayLike | None, efforts: ArrayLike | None,
+                                 command_interface: str = "effort") -> JointTrajectory:
+    """A planned trajectory as a joint_trajectory_controller (JTC) accepts it.
+
+    Points carry positions, velocities and accelerations; ``effort`` (the feed-forward torques
+    tau*) only for the ``effort`` command interface (JTC rejects effort fields otherwise).
+    ``header.stamp`` is the start on the publisher's clock (sim time in the simulation, the
+    robot's wall clock on a robot) when the start lies ahead of ``now``, and zero (JTC's "start
+    now") when it is immediate; both clocks then agree without translation.
+    """
+    _check_interface(command_interface)
+    stamp: float = start if start > now else 0
+    return trajectory_to_msg(joint_names, stamp, times, positions, velocities, accelerations,
+                             efforts if command_interface == "effort" else None)
+
+
+def hold_trajectory_to_msg(joint_names: Sequence[str], positions: ArrayLike,
+                           command_interface: str = "effort") -> JointTrajectory:
+    """The hold command (keep the arm at ``positions``) as JTC accepts it: zero stamp (start now,
+    so it can never "end in the past"), one point at ``HOLD_TIME_FROM_START`` with zero
+    velocities and no effort field (JTC's own hold position command has the same shape)."""
+    _check_interface(command_interface)
+    p = np.asarray(positions, dtype=float).reshape(1, -1)
+    return trajectory_to_msg(joint_names, 0, [HOLD_TIME_FROM_START], p, np.zeros_like(p))
+
+
+def is_hold_command(msg: JointTrajectory) -> bool:
+    """True for a hold command (one point), false for a capture plan."""
+    return len(msg.points) < 2
+
+
+def joint_trajectory_command_from_msg(msg: JointTrajectory, now: float, joint_names: Sequence[str]):
+    """A received JointTrajectory -> ``core.world.JointTrajectoryCommand`` for the simulator.
+
+    Accepts every shape the planner publishes for any command interface (and what JTC accepts):
+    zero stamp = start at ``now``; positions required, one per joint and point; velocities absent
+    -> derived from the positions (finite differences); effort absent -> no feed-forward (zeros);
+    a one-point trajectory stays one point (the world's hold command).  A trajectory whose start
+    is past but whose end is not is tracked from its middle, as JTC does.  ``TrajectoryError`` (a ValueError)
+    says why a message is unusable (joint names, shapes, a start already past).
+    """
+    from capture_planner.core.world import JointTrajectoryCommand, TrajectoryError
+
+    try:
+        data = trajectory_from_msg(msg)
+    except ValueError as exc:
+        raise TrajectoryError(str(exc)) from None
+    if list(data.joint_names) != list(joint_names):
+        raise TrajectoryError(f"joint names {data.joint_names} do not match {list(joint_names)}")
+    if data.positions is None:
+        raise TrajectoryError("trajectory points carry no positions")
+    zero_stamp = msg.header.stamp.sec == 0 and msg.header.stamp.nanosec == 0
+    start = float(now) if zero_stamp else data.start
+    times, pos = np.asarray(data.times, float), data.positions
+    vel = data.velocities
+    if len(times) == 1:  # a hold command: the world holds the point from now on
+        vel = np.zeros_like(pos)
+    elif vel is None:
+        if np.any(np.diff(times) <= 0):
+            raise TrajectoryError("trajectory times_from_start must increase")
+        vel = np.gradient(pos, times, axis=0)
+    eff = data.efforts if data.efforts is not None else np.zeros_like(pos)
+    if len(times) > 1 and start + float(times[-1]) < now:
+        raise TrajectoryError(f"trajectory ends at {start + float(times[-1]):.3f} s, already "
+                              f"past (now {now:.3f} s)")
+    return JointTrajectoryCommand(start=start, times=times, positions=pos, velocities=vel,
+                                  efforts=eff, accelerations=data.accelerations)
+
+
 __all__ = [
     "StampLike", "seconds_to_ns", "ns_to_seconds", "time_from_ns", "time_to_ns", "to_time_msg",
     "time_to_seconds", "duration_from_ns", "to_duration_msg", "duration_to_seconds",
@@ -483,5 +569,7 @@ __all__ = [
     "OdometryData", "odometry_to_msg", "odometry_from_msg", "wrench_stamped_to_msg",
     "wrench_stamped_from_msg", "JointStateData", "joint_state_to_msg", "joint_state_from_msg",
     "clock_to_msg", "clock_from_msg", "TrajectoryData", "trajectory_to_msg",
-    "trajectory_from_msg",
+    "trajectory_from_msg", "COMMAND_INTERFACES", "HOLD_TIME_FROM_START",
+    "controller_trajectory_to_msg", "hold_trajectory_to_msg", "is_hold_command",
+    "joint_trajectory_command_from_msg",
 ]

@@ -319,6 +319,10 @@ SCHEMA: tuple[Param, ...] = (
     Param("planner.max_branches", "int", 4, "IK solutions of the final position a cold spatial "
           "solve starts from (a redundant arm has a continuum; the most distinct are tried).",
           check=_positive),
+    Param("planner.command_interface", "string", "effort", "Command interface of the arm's "
+          "ros2_control joint_trajectory_controller: 'position', 'velocity' (points carry "
+          "positions, velocities, accelerations) or 'effort' (also the feed-forward torques tau*).",
+          check=_one_of("position", "velocity", "effort")),
     # --- simulator ---------------------------------------------------------------------------
     Param("sim.rate", "double", 200.0, "Simulation/control rate [Hz] (sim time).", check=_positive),
     Param("sim.real_time_factor", "double", 20.0, "Sim time per wall time.", check=_positive),

@@ -23,11 +23,11 @@ from capture_msgs_py import (
     clock_to_msg,
     diagnostics,
     joint_state_to_msg,
+    joint_trajectory_command_from_msg,
     odometry_to_msg,
     pose_stamped_to_msg,
     pose_with_covariance_to_msg,
     quaternion_to_rotation_matrix,
-    trajectory_from_msg,
     wrench_stamped_to_msg,
     yaw_to_quaternion,
 )
@@ -44,7 +44,7 @@ from capture_msgs_py.topics import (
 )
 from capture_planner.core.target import rot_to_quat
 from capture_planner.core.time_policy import StampVerdict
-from capture_planner.core.world import CaptureWorld, JointTrajectoryCommand, TrajectoryError
+from capture_planner.core.world import CaptureWorld, TrajectoryError
 from capture_planner.nodes.common import (
     DiagnosticsPublisher,
     create_topic_publisher,
@@ -113,16 +113,8 @@ class DynamicsSim(Node):
         assert world is not None
         verdict = ""  # the time policy's verdict when it rejects the start (a typed value)
         try:
-            data = trajectory_from_msg(msg)
-            if list(data.joint_names) != list(self.joint_names):
-                raise TrajectoryError(f"joint names {data.joint_names} do not match "
-                                      f"{self.joint_names}")
-            if data.positions is None or data.velocities is None or data.efforts is None:
-                raise TrajectoryError("trajectory needs positions, velocities and efforts")
-            cmd = JointTrajectoryCommand(start=data.start, times=np.asarray(data.times),
-                                         positions=data.positions, velocities=data.velocities,
-                                         efforts=data.efforts, accelerations=data.accelerations)
             with self._lock:
+                cmd = joint_trajectory_command_from_msg(msg, world.t, self.joint_names)
                 check = self.time_policy.check_trajectory_start(
                     msg_topic(PLANNER_TRAJECTORY), cmd.start, world.t, earliest_start=world.t0)
                 if not check.ok and check.verdict is not StampVerdict.STALE:

@@ -2,8 +2,10 @@
 
 Inputs: ``/capture/prediction`` (header.stamp = t_f, pose = grasp point), ``/joint_states`` and
 ``/base/odom`` (the robot's state for the initial boundary).  Output: ``/planner/trajectory``
-(``header.stamp`` = start time t0; points with time_from_start, positions, velocities,
-accelerations and efforts = the planned torques tau*).
+as a ros2_control joint_trajectory_controller accepts it (``capture_msgs_py.convert``:
+``header.stamp`` = the start t0, zero when the start is immediate; points with time_from_start,
+positions, velocities, accelerations, and the planned torques tau* as ``effort`` only for
+``planner.command_interface: effort``).
 
 The solve runs in a planning process of its own (``core.planning_process.PlannerProcess``: the
 OCP and its sample workers are built once, at start-up; a process that dies is restarted and the
@@ -34,13 +36,14 @@ from sensor_msgs.msg import JointState
 from capture_msgs_py import (
     TOPICS,
     all_finite,
+    controller_trajectory_to_msg,
     diagnostics,
+    hold_trajectory_to_msg,
     joint_state_from_msg,
     odometry_from_msg,
     quaternion_norm_ok,
     quaternion_to_yaw,
     time_to_seconds,
-    trajectory_to_msg,
 )
 from capture_msgs_py.frames import GRASP_POINT, WORLD
 from capture_msgs_py.topics import BASE_ODOM, CAPTURE_PREDICTION, JOINT_STATES, PLANNER_TRAJECTORY
@@ -361,8 +364,9 @@ class Planner(Node):
         if not all(np.all(np.isfinite(a)) for a in (theta, result.theta_dot, result.theta_ddot, tau)):
             self._fail("planner returned non-finite values", self._joints[1] if self._joints else None)
             return
-        msg = trajectory_to_msg(self.joint_names, start, result.t, theta, result.theta_dot,
-                                result.theta_ddot, tau)
+        msg = controller_trajectory_to_msg(self.joint_names, start, self._now(), result.t, theta,
+                                           result.theta_dot, result.theta_ddot, tau,
+                                           self.scenario["planner.command_interface"])
         self.pub.publish(msg)
         with self._lock:
             self._planned_for = pred
@@ -381,9 +385,8 @@ class Planner(Node):
         if theta is not None:
             m = self.dyn.model
             theta = np.clip(np.asarray(theta, float), m.lower, m.upper)
-            hold = trajectory_to_msg(self.joint_names, self._now(), [0.0], theta[None, :],
-                                     np.zeros((1, len(theta))), np.zeros((1, len(theta))),
-                                     np.zeros((1, len(theta))))
+            hold = hold_trajectory_to_msg(self.joint_names, theta,
+                                          self.scenario["planner.command_interface"])
             self.pub.publish(hold)
         self.get_logger().error(f"no feasible plan: {reason}")
         self.diag.publish(diagnostics.ERROR, f"no feasible plan: {reason}", **values)
