@@ -1,6 +1,17 @@
-"""Topic registry of the capture suite: topic name -> message type and QoS (the contract).
+"""Topic registry of the capture suite: topic -> message type, QoS and relative name (the contract).
+
+Every topic is relative (``TopicSpec.name``, e.g. ``joint_states``), so a node's namespace
+(``--ros-args -r __ns:=/servicer1``, ``capture-suite --namespace servicer1``) moves all of a
+suite's topics with it; only ``/clock`` is global, as ROS requires.  The registry keys (the
+constants below) are the names in the root namespace, which is also how a root-namespace suite's
+bag names them; :func:`registry_key` maps any resolved name (``/servicer1/joint_states``) back
+to its key and :func:`resolve_topic` resolves a key in a namespace.
 
 >>> TOPICS[TARGET_STATE].msg_type is Odometry
+True
+>>> TOPICS[JOINT_STATES].name, resolve_topic(JOINT_STATES, "/servicer1")
+('joint_states', '/servicer1/joint_states')
+>>> registry_key("/servicer1/base/odom") == BASE_ODOM
 True
 """
 
@@ -35,12 +46,19 @@ DIAGNOSTICS = "/diagnostics"
 
 @dataclass(frozen=True)
 class TopicSpec:
-    """One topic of the suite: name, message class, QoS profile and a one-line description."""
+    """One topic of the suite: registry key (the name in the root namespace), message class, QoS
+    profile and a one-line description.  ``name`` is what nodes create publishers and
+    subscriptions with: relative (resolved in the node's namespace) except ``/clock``."""
 
-    name: str
+    key: str
     msg_type: Any
     qos: QoSProfile
     description: str
+
+    @property
+    def name(self) -> str:
+        """The topic name nodes use: relative, except the global /clock."""
+        return self.key if self.key in GLOBAL_TOPICS else self.key.lstrip("/")
 
     @property
     def type_name(self) -> str:
@@ -48,8 +66,11 @@ class TopicSpec:
         return type_name(self.msg_type)
 
 
+#: Topics that stay global whatever the namespace (ROS's rule for /clock).
+GLOBAL_TOPICS = frozenset({CLOCK})
+
 TOPICS: dict[str, TopicSpec] = {
-    s.name: s
+    s.key: s
     for s in (
         TopicSpec(TARGET_MEASUREMENT, PoseWithCovarianceStamped, SENSOR_QOS,
                   "noisy target pose measurement in world (m, rad; covariance m^2, rad^2)"),
@@ -95,25 +116,55 @@ def message_class(name: str) -> Any:
         raise ValueError(f"unknown message type {name!r}: {exc}") from exc
 
 
+def resolve_topic(key: str, namespace: str = "/") -> str:
+    """Fully qualified name of registry topic ``key`` for a node in ``namespace``."""
+    spec = TOPICS[key]
+    if spec.name.startswith("/"):
+        return spec.name
+    ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
+    return f"{ns}/{spec.name}"
+
+
+def registry_key(topic: str) -> str | None:
+    """The registry key of a topic name given as a key, a relative name or a resolved name in any
+    namespace (``/servicer1/joint_states`` -> ``/joint_states``); None if not a registry topic."""
+    if topic in TOPICS:
+        return topic
+    name = "/" + topic.lstrip("/")
+    if name in GLOBAL_TOPICS:
+        return name
+    for key, spec in TOPICS.items():
+        if key not in GLOBAL_TOPICS and (name == key or name.endswith("/" + spec.name)):
+            return key
+    return None
+
+
+def topic_spec(topic: str) -> TopicSpec | None:
+    """The registry entry of any form of a registry topic's name (see :func:`registry_key`)."""
+    key = registry_key(topic)
+    return None if key is None else TOPICS[key]
+
+
 def topic_type(topic: str) -> Any:
-    """Message class of a registry topic; ``KeyError`` naming the topic if it is not registered."""
-    try:
-        return TOPICS[topic].msg_type
-    except KeyError:
-        raise KeyError(f"topic {topic!r} is not in the capture topic registry") from None
+    """Message class of a registry topic (any form of its name); ``KeyError`` naming the topic
+    if it is not registered."""
+    spec = topic_spec(topic)
+    if spec is None:
+        raise KeyError(f"topic {topic!r} is not in the capture topic registry")
+    return spec.msg_type
 
 
 def topic_qos(topic: str) -> QoSProfile:
-    """QoS profile of a registry topic."""
-    try:
-        return TOPICS[topic].qos
-    except KeyError:
-        raise KeyError(f"topic {topic!r} is not in the capture topic registry") from None
+    """QoS profile of a registry topic (any form of its name)."""
+    spec = topic_spec(topic)
+    if spec is None:
+        raise KeyError(f"topic {topic!r} is not in the capture topic registry")
+    return spec.qos
 
 
 __all__ = [
     "TARGET_MEASUREMENT", "TARGET_STATE", "CAPTURE_PREDICTION", "PLANNER_TRAJECTORY",
     "JOINT_STATES", "BASE_ODOM", "END_EFFECTOR_POSE", "BASE_REACTION_WRENCH", "TARGET_TRUTH",
-    "CLOCK", "DIAGNOSTICS", "TopicSpec", "TOPICS", "type_name", "message_class", "topic_type",
-    "topic_qos",
+    "CLOCK", "DIAGNOSTICS", "TopicSpec", "TOPICS", "GLOBAL_TOPICS", "type_name", "message_class",
+    "topic_type", "topic_qos", "resolve_topic", "registry_key", "topic_spec",
 ]

@@ -49,7 +49,8 @@ def scenario_from_parameters(node: Node) -> Scenario:
 
 
 def published_counts(node: Node) -> dict[str, int]:
-    """Messages a node has published per topic through ``create_topic_publisher``."""
+    """Messages a node has published per topic through ``create_topic_publisher``, by resolved
+    topic name (as a recorder in any namespace names them)."""
     return dict(getattr(node, "_published_counts", {}))
 
 
@@ -61,8 +62,8 @@ class _CountingPublisher:
         spec = TOPICS[topic]
         self._publisher = node.create_publisher(spec.msg_type, spec.name, spec.qos)
         self._counts: dict[str, int] = node.__dict__.setdefault("_published_counts", {})
-        self._counts.setdefault(topic, 0)
-        self._topic = topic
+        self._topic = self._publisher.topic_name  # resolved in the node's namespace
+        self._counts.setdefault(self._topic, 0)
         self._lock = threading.Lock()
 
     def publish(self, msg: Any) -> None:

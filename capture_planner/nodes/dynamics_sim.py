@@ -53,7 +53,7 @@ from capture_planner.nodes.common import (
     node_time_policy,
     spin_node,
 )
-from capture_planner.nodes.parameters import declare_node_parameter
+from capture_planner.nodes.parameters import declare_node_parameter, follow_clock
 
 
 class DynamicsSim(Node):
@@ -71,6 +71,10 @@ class DynamicsSim(Node):
                                "it true later starts a waiting simulator.", read_only=False)
         declare_node_parameter(self, "stop_after_capture", 1.0, "Keep simulating this long after "
                                "the capture [s, sim time].", lower=0.0)
+        self.publish_clock = declare_node_parameter(
+            self, "publish_clock", True, "Publish /clock (the time source of the suite); false: "
+            "follow the /clock of another simulator on the domain (several namespaced suites "
+            "share the one global /clock) and step to its time.")
         self.scenario = load_node_scenario(self, self.diag, required=("scenario.urdf",
                                                                       "initial.joint_positions"))
         self.time_policy = node_time_policy(self.scenario)
@@ -188,6 +192,10 @@ class DynamicsSim(Node):
             # a core at most), so the nodes sharing this process keep up: the run slows down
             # instead of starving them.
             now = time.monotonic()
+            if not self.publish_clock:  # follow the domain's /clock: wait until it passes us
+                self._stop.wait((now - tick) * rest_per_work)
+                follow_clock(self, world.t + steps_per_pub * world.dt, self._stop)
+                continue
             lag = world.t / rtf - (now - wall0)
             self._stop.wait(max(lag, (now - tick) * rest_per_work))
 
@@ -200,7 +208,8 @@ class DynamicsSim(Node):
     def _publish(self, world: CaptureWorld) -> None:
         t = world.t
         m = world.model
-        self.pubs[CLOCK].publish(clock_to_msg(t))
+        if self.publish_clock:
+            self.pubs[CLOCK].publish(clock_to_msg(t))
         self.pubs[JOINT_STATES].publish(joint_state_to_msg(t, self.joint_names, world.theta,
                                                            world.dtheta, world.tau))
         q, v = world.q, world.v

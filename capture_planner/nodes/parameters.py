@@ -197,6 +197,13 @@ def print_node_help(prog: str, doc: str | None, file: Any = None) -> None:
         print(f" {mark} {p.key} ({p.kind}, default {default}): {p.description}", file=out)
 
 
+def follow_clock(node: Node, until: float, stop: Any, poll_s: float = 0.002) -> None:
+    """Block until ``node``'s clock (sim time from another simulator's /clock) reaches ``until``
+    [s] or ``stop`` (a threading.Event) is set."""
+    while not stop.is_set() and node.get_clock().now().nanoseconds * 1e-9 < until:
+        stop.wait(poll_s)
+
+
 def wants_help(argv: list[str]) -> bool:
     """True when the non-ROS command-line arguments ask for help."""
     from rclpy.utilities import remove_ros_args
@@ -204,6 +211,6 @@ def wants_help(argv: list[str]) -> bool:
     return any(a in ("-h", "--help") for a in remove_ros_args(argv)[1:])
 
 
-__all__ = ["MissingParameterError", "apply_runtime_parameters", "declare_node_parameter",
+__all__ = ["MissingParameterError", "follow_clock", "apply_runtime_parameters", "declare_node_parameter",
            "declare_scenario_parameters", "descriptor_for", "parameter_value", "print_node_help", "require",
            "validate_runtime_parameters", "wants_help"]

@@ -13,7 +13,9 @@ Command line (console script ``recorder``)::
     recorder --bag bags/run.mcap [--topics /joint_states /target/state ...]
              [--chunk-size BYTES] [--compression zstd|lz4|none] [--flush-interval S]
 
-``--topics`` entries are registry topics, or ``/name:pkg/msg/Type`` for any other topic.
+``--topics`` entries are registry topics (recorded in the recorder's namespace; a full name such
+as ``/servicer1/joint_states`` records that one), or ``/name:pkg/msg/Type`` for any other topic.
+The bag names every topic by its resolved (fully qualified) name.
 Ctrl-C (SIGINT) or SIGTERM close the bag cleanly.
 """
 
@@ -36,7 +38,7 @@ from rclpy.qos import QoSProfile
 
 from capture_msgs_py import diagnostics as diag
 from capture_msgs_py.qos import DIAGNOSTICS_QOS, STATE_QOS, qos_to_dict, recorder_qos
-from capture_msgs_py.topics import DIAGNOSTICS, TOPICS, message_class
+from capture_msgs_py.topics import DIAGNOSTICS, TOPICS, message_class, registry_key, topic_spec
 from capture_planner.bag import DEFAULT_CHUNK_SIZE, BagWriter
 
 _STOP = object()
@@ -50,13 +52,16 @@ def parse_topic_args(entries: Iterable[str]) -> dict[str, str]:
     out: dict[str, str] = {}
     for e in entries:
         name, sep, typ = e.partition(":")
-        if not name.startswith("/"):
-            name = "/" + name
+        key = registry_key(name) if not sep else None
         if sep:
+            if not name.startswith("/"):
+                name = "/" + name
             message_class(typ)  # validates
             out[name] = typ
-        elif name in TOPICS:
-            out[name] = TOPICS[name].type_name
+        elif key is not None and name.lstrip("/") == TOPICS[key].name.lstrip("/"):
+            out[key] = TOPICS[key].type_name  # the registry topic, in the recorder's namespace
+        elif key is not None:  # a registry topic of another namespace, by its full name
+            out[name if name.startswith("/") else "/" + name] = TOPICS[key].type_name
         else:
             raise ValueError(f"topic {name} is not in the registry; give its type as "
                              f"{name}:pkg/msg/Type")
@@ -98,27 +103,35 @@ class Recorder(Node):
         else:
             topic_types = parse_topic_args(topics)
         self.bag_path = Path(bag_path)
-        self.topic_types: dict[str, str] = topic_types
         self._bag = BagWriter(self.bag_path, chunk_size=chunk_size, compression=compression)
         self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
-        self._received: dict[str, int] = dict.fromkeys(topic_types, 0)
-        self._written: dict[str, int] = dict.fromkeys(topic_types, 0)
         self._flush_interval = float(flush_interval_s or 0.0)
         self._stopping = False
         self._closed = False
         self._close_lock = threading.Lock()
         self.error: str | None = None
         self._subs = []
+        #: Recorded topics by resolved name (a registry topic given by its key is subscribed by
+        #: its relative name, so a namespaced recorder records its namespace's suite).
+        self.topic_types: dict[str, str] = {}
+        self._received: dict[str, int] = {}
+        self._written: dict[str, int] = {}
         for topic, typ in topic_types.items():
-            spec = TOPICS.get(topic)
+            spec = topic_spec(topic)
             profile = spec.qos if spec is not None else STATE_QOS
-            self._subs.append(self.create_subscription(
-                message_class(typ), topic, self._make_callback(topic), recorder_qos(profile),
-                raw=True))
+            name = spec.name if topic in TOPICS else topic
+            sub = self.create_subscription(message_class(typ), name,
+                                           lambda *a: None, recorder_qos(profile), raw=True)
+            resolved = sub.topic_name
+            self.topic_types[resolved] = typ
+            self._received[resolved] = self._written[resolved] = 0
+            sub.callback = self._make_callback(resolved)
+            self._subs.append(sub)
         self._diag_pub = None
         if diagnostics_period_s and diagnostics_period_s > 0:
             self._diag_pub = self.create_publisher(
-                message_class("diagnostic_msgs/msg/DiagnosticArray"), DIAGNOSTICS, DIAGNOSTICS_QOS)
+                message_class("diagnostic_msgs/msg/DiagnosticArray"), TOPICS[DIAGNOSTICS].name,
+                DIAGNOSTICS_QOS)
             self._diag_timer = self.create_timer(diagnostics_period_s, self.publish_status)
         self._thread = threading.Thread(target=self._writer_loop, name="recorder-writer",
                                         daemon=True)
@@ -147,7 +160,7 @@ class Recorder(Node):
         except Exception:  # graph query failures must not stop recording
             profiles = []
         if not profiles:
-            spec = TOPICS.get(topic)
+            spec = topic_spec(topic)
             profiles = [qos_to_dict(spec.qos if spec is not None else QoSProfile(depth=10))]
         return profiles
 

@@ -29,7 +29,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile
 
 from capture_msgs_py.convert import time_from_ns
 from capture_msgs_py.qos import CLOCK_QOS, qos_from_dict
-from capture_msgs_py.topics import CLOCK, TOPICS, message_class
+from capture_msgs_py.topics import CLOCK, message_class, topic_spec
 from capture_planner.bag import BagReader
 
 #: Minimum publisher depth used for replay (reliable topics at 1 kHz).
@@ -40,14 +40,15 @@ def replay_qos(topic: str, offered: list[dict[str, Any]]) -> QoSProfile:
     """Publisher QoS for replaying ``topic``: the recorded offered profile (first one), else the
     registry profile, else rmw default; keep-last depth at least ``MIN_REPLAY_DEPTH``, except
     for transient-local (latched) topics, which keep the registry depth (else 1)."""
+    spec = topic_spec(topic)  # any namespace's name of a registry topic
     if offered:
         q = qos_from_dict(offered[0])
-    elif topic in TOPICS:
-        q = TOPICS[topic].qos
+    elif spec is not None:
+        q = spec.qos
     else:
         q = QoSProfile(depth=10)
     if q.durability == DurabilityPolicy.TRANSIENT_LOCAL:
-        depth = TOPICS[topic].qos.depth if topic in TOPICS else 1
+        depth = spec.qos.depth if spec is not None else 1
     else:
         depth = max(q.depth, MIN_REPLAY_DEPTH)
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=q.reliability,

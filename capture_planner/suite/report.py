@@ -59,39 +59,42 @@ def read_run(bag: str | Path) -> RunData:
     from rclpy.serialization import deserialize_message
 
     from capture_msgs_py import diagnostics, odometry_from_msg, quaternion_to_yaw, trajectory_from_msg
-    from capture_msgs_py.topics import message_class
+    from capture_msgs_py.topics import message_class, registry_key
 
     reader = BagReader(bag)
     if reader.truncated:
         reader = BagReader(bag, recover=True)
     run = RunData(counts=dict(reader.message_counts))
     jt, jp, je, bt, bxy, byaw, bq, tt, txyz, wt, wtq = ([] for _ in range(11))
-    for m in reader.messages(topics=REPORT_TOPICS):
+    # A namespaced suite's bag names them /<namespace>/joint_states ...: match registry keys.
+    wanted = [t for t in reader.topics if registry_key(t) in REPORT_TOPICS]
+    for m in reader.messages(topics=wanted):
         msg = deserialize_message(m.data, message_class(m.type))
-        if m.topic == "/joint_states":
+        key = registry_key(m.topic)
+        if key == "/joint_states":
             jt.append(_stamp(msg))
             jp.append(list(msg.position))
             je.append(list(msg.effort) if len(msg.effort) else [math.nan] * len(msg.position))
             run.joint_names = list(msg.name)
-        elif m.topic == "/base/odom":
+        elif key == "/base/odom":
             od = odometry_from_msg(msg)
             bt.append(od.stamp)
             bxy.append(od.position)
             byaw.append(quaternion_to_yaw(od.quaternion))
             bq.append(list(od.quaternion))
-        elif m.topic == "/end_effector/pose":
+        elif key == "/end_effector/pose":
             p = msg.pose.position
             tt.append(_stamp(msg))
             txyz.append([p.x, p.y, p.z])
-        elif m.topic == "/base/reaction_wrench":
+        elif key == "/base/reaction_wrench":
             w = msg.wrench.torque
             wt.append(_stamp(msg))
             wtq.append([w.x, w.y, w.z])
-        elif m.topic == "/planner/trajectory" and len(msg.points) > 1:  # not a hold command
+        elif key == "/planner/trajectory" and len(msg.points) > 1:  # not a hold command
             run.plan = trajectory_from_msg(msg)
-        elif m.topic == "/capture/prediction":
+        elif key == "/capture/prediction":
             run.prediction = odometry_from_msg(msg, twist_in_world=True)
-        elif m.topic == "/diagnostics":
+        elif key == "/diagnostics":
             for st in msg.status:
                 d = diagnostics.status_to_dict(st)
                 run.statuses[d["node"]] = d

@@ -22,7 +22,14 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-DEFAULT_CONFIG = "config/paper_table1.yaml"
+from capture_planner.suite.flags import (
+    add_config,
+    add_output,
+    default_config,
+    namespace_of,
+    split_ros_args,
+)
+
 NODE_MODULES = {
     "target_estimator": "capture_planner.nodes.target_estimator",
     "capture_time": "capture_planner.nodes.capture_time",
@@ -80,11 +87,16 @@ def node_cli_args(config: Path) -> list[str]:
 class _Monitor:
     """Collects /diagnostics statuses and the latest prediction in the runner."""
 
-    def __init__(self, node: Any) -> None:
+    def __init__(self, node: Any, progress: Any = None) -> None:
         from capture_msgs_py import TOPICS, diagnostics
-        from capture_msgs_py.topics import CAPTURE_PREDICTION, DIAGNOSTICS
+        from capture_msgs_py.topics import CAPTURE_PREDICTION, CLOCK, DIAGNOSTICS, PLANNER_TRAJECTORY
+        from capture_planner.suite.progress import ProgressReporter
 
         self.node = node
+        self.sim_time = 0.0
+        self.plan_start: float | None = None
+        self._progress = None if progress is None else ProgressReporter(
+            progress, namespace=node.get_namespace())
         self.statuses: dict[str, dict[str, Any]] = {}
         self.outcome: dict[str, Any] | None = None
         self.prediction_stamp: float | None = None
@@ -94,6 +106,26 @@ class _Monitor:
         node.create_subscription(spec.msg_type, spec.name, self._on_diagnostics, spec.qos)
         spec = TOPICS[CAPTURE_PREDICTION]
         node.create_subscription(spec.msg_type, spec.name, self._on_prediction, spec.qos)
+        if self._progress is not None:
+            spec = TOPICS[PLANNER_TRAJECTORY]
+            node.create_subscription(spec.msg_type, spec.name, self._on_trajectory, spec.qos)
+            spec = TOPICS[CLOCK]
+            node.create_subscription(spec.msg_type, spec.name, self._on_clock, spec.qos)
+
+    def _report(self) -> None:
+        if self._progress is not None:
+            self._progress.update(self.sim_time, self.plan_start, self.outcome)
+
+    def _on_clock(self, msg: Any) -> None:
+        self.sim_time = msg.clock.sec + msg.clock.nanosec * 1e-9
+        self._report()
+
+    def _on_trajectory(self, msg: Any) -> None:
+        from capture_msgs_py import is_hold_command, time_to_seconds
+
+        stamp = time_to_seconds(msg.header.stamp)
+        self.plan_start = None if is_hold_command(msg) else (stamp or self.sim_time)
+        self._report()
 
     def _on_prediction(self, msg: Any) -> None:
         self.prediction_stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
@@ -110,6 +142,8 @@ class _Monitor:
                 self.outcome = dict(values, message=d.get("message"), level=d.get("level"),
                                     captured=False)
                 self.done.set()
+        if self.done.is_set():
+            self._report()
 
 
 EXECUTORS = ("per-node", "multi-threaded")
@@ -158,11 +192,19 @@ class NodeSpinner:
             t.join(timeout=5)
 
 
-def run_suite(config: str | Path = DEFAULT_CONFIG, bag: str | Path | None = None,
+def run_suite(config: str | Path | None = None, bag: str | Path | None = None,
               processes: bool = False, domain_id: int = 61, timeout: float = 300.0,
               extra_ros_args: list[str] | None = None, quiet: bool = False,
-              executor: str = "per-node") -> SuiteResult:
-    """Run the closed loop once; returns a SuiteResult (never raises for a failed capture)."""
+              executor: str = "per-node", namespace: str = "", publish_clock: bool = True,
+              progress: Any = None) -> SuiteResult:
+    """Run the closed loop once; returns a SuiteResult (never raises for a failed capture).
+
+    ``namespace``: every node (and the recorder) in it, so its topics are ``/<namespace>/...``
+    (also taken from a ``__ns:=`` remap in ``extra_ros_args``); ``/clock`` stays global, so a
+    second suite on the same domain runs with ``publish_clock=False`` and follows the first's.
+    ``progress``: a callable taking one line (sim time and phase), e.g. ``print``."""
+    config = default_config() if config is None else config
+    namespace = namespace_of(extra_ros_args, namespace)
     _setup_environment(domain_id)
     import rclpy
     from rclpy.node import Node
@@ -182,18 +224,20 @@ def run_suite(config: str | Path = DEFAULT_CONFIG, bag: str | Path | None = None
     wall0 = time.monotonic()
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
-    cli = node_cli_args(config) + (extra_ros_args or [])
+    cli = node_cli_args(config) + (["-r", f"__ns:={namespace}"] if namespace else []) + \
+        list(extra_ros_args or [])
+    sim_args = ["-p", "autostart:=false"] + ([] if publish_clock else ["-p", "publish_clock:=false"])
     children: list[subprocess.Popen] = []
     nodes: list[Any] = []
     spinner = NodeSpinner(ctx, executor)
     try:
-        recorder = Recorder(bag_path, context=ctx)
-        monitor_node = Node("capture_suite", context=ctx)
-        monitor = _Monitor(monitor_node)
+        recorder = Recorder(bag_path, context=ctx, namespace=namespace)
+        monitor_node = Node("capture_suite", context=ctx, namespace=namespace)
+        monitor = _Monitor(monitor_node, progress)
         nodes += [recorder, monitor_node]
         if processes:
             for name, module in NODE_MODULES.items():
-                args = [sys.executable, "-m", module, *cli, "-p", "autostart:=false"] \
+                args = [sys.executable, "-m", module, *cli, *sim_args] \
                     if name == "dynamics_sim" else [sys.executable, "-m", module, *cli]
                 # preexec: the node process (and so its planning process) dies with the suite,
                 # even when the suite is SIGKILLed.
@@ -211,14 +255,15 @@ def run_suite(config: str | Path = DEFAULT_CONFIG, bag: str | Path | None = None
             for cls in (TargetEstimator, CaptureTime, Planner):
                 nodes.append(cls(context=ctx, cli_args=cli))
                 _check_built(nodes[-1])
-            sim = DynamicsSim(context=ctx, cli_args=cli + ["-p", "autostart:=false"])
+            sim = DynamicsSim(context=ctx, cli_args=cli + sim_args)
             nodes.append(sim)
             _check_built(sim)
         spinner.start(nodes)
         # Start the clock only once the recorder and the nodes see each other (no lost messages)
         # and every node has said it is ready (the planner has built its OCP).
         _wait_for_graph(recorder, monitor_node, timeout=60.0,
-                        check=lambda: _startup_failure(monitor, children))
+                        check=lambda: _startup_failure(monitor, children),
+                        with_clock=publish_clock)
         _wait_ready(monitor, timeout=120.0, children=children)
         if sim is not None:
             if sim.world is None:
@@ -338,19 +383,28 @@ def _drain(recorder: Any, quiet_s: float = 0.5, timeout: float = 20.0) -> None:
 
 
 def _wait_for_graph(recorder: Any, monitor: Any, timeout: float,
-                    check: Any = None) -> None:
+                    check: Any = None, with_clock: bool = True) -> None:
     """Wait until every publishing node has been discovered by the recorder (bounded); ``check()``
-    is called while waiting (raises to stop at once)."""
-    from capture_msgs_py.topics import CLOCK, JOINT_STATES, PLANNER_TRAJECTORY, TARGET_STATE
+    is called while waiting (raises to stop at once).  ``with_clock``: this suite's simulator
+    publishes /clock (else it follows another one's)."""
+    from capture_msgs_py.topics import (
+        CLOCK,
+        JOINT_STATES,
+        PLANNER_TRAJECTORY,
+        TARGET_STATE,
+        TOPICS,
+        resolve_topic,
+    )
 
     deadline = time.monotonic() + timeout
-    wanted = (CLOCK, JOINT_STATES, TARGET_STATE, PLANNER_TRAJECTORY)
+    wanted = ((CLOCK,) if with_clock else ()) + (JOINT_STATES, TARGET_STATE, PLANNER_TRAJECTORY)
+    ns = monitor.get_namespace()
     while time.monotonic() < deadline:
         if check is not None:
             check()
         matched = recorder.matched_publishers()
-        if all(monitor.count_publishers(t) > 0 for t in wanted) and all(
-                matched.get(t, 0) > 0 for t in wanted):
+        if all(monitor.count_publishers(TOPICS[t].name) > 0 for t in wanted) and all(
+                matched.get(resolve_topic(t, ns), 0) > 0 for t in wanted):
             time.sleep(0.3)
             return
         time.sleep(0.05)
@@ -363,7 +417,7 @@ def _start_remote_sim(node: Any) -> None:
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters
 
-    client = node.create_client(SetParameters, "/dynamics_sim/set_parameters")
+    client = node.create_client(SetParameters, "dynamics_sim/set_parameters")  # in the suite's ns
     if not client.wait_for_service(timeout_sec=20.0):
         raise RuntimeError("dynamics_sim parameter service not available")
     req = SetParameters.Request()
@@ -403,9 +457,18 @@ def format_summary(result: SuiteResult) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="capture-suite", description=__doc__.split("\n\n")[0])
-    p.add_argument("--config", default=DEFAULT_CONFIG, help="scenario parameter file")
-    p.add_argument("--bag", default=None, help="output MCAP (default bags/<scenario>-<time>.mcap)")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    own, ros_args = split_ros_args(argv)
+    p = argparse.ArgumentParser(
+        prog="capture-suite", description=__doc__.split("\n\n")[0],
+        epilog="Arguments after --ros-args go to every node (e.g. --ros-args -r __ns:=/servicer1 "
+        "-p sim.real_time_factor:=10.0).")
+    add_config(p)
+    add_output(p, "output MCAP (default bags/<scenario>-<time>.mcap)", "--bag")
+    p.add_argument("--namespace", default="", help="put the whole suite (nodes, topics, "
+                   "recorder) under this namespace; /clock stays global")
+    p.add_argument("--follow-clock", action="store_true", help="do not publish /clock: follow "
+                   "the /clock of another suite's simulator on the same domain")
     p.add_argument("--processes", action="store_true", help="one process per node")
     p.add_argument("--executor", choices=EXECUTORS, default="per-node",
                    help="in one process: a single-threaded executor per node on its own thread "
@@ -413,16 +476,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--domain-id", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "61")),
                    help="ROS domain id (default: $ROS_DOMAIN_ID or 61)")
     p.add_argument("--timeout", type=float, default=300.0, help="wall-clock limit [s]")
-    p.add_argument("--quiet", action="store_true", help="silence node output in --processes mode")
+    p.add_argument("--quiet", action="store_true", help="no progress lines; silence node output "
+                   "in --processes mode")
     p.add_argument("--report", action="store_true",
                    help="after the run, print the bag's metrics and save Fig. 5-10 next to it")
-    args = p.parse_args(argv)
+    args = p.parse_args(own)
     from capture_planner.core.config import ConfigError
 
     try:
-        result = run_suite(args.config, args.bag, args.processes, args.domain_id, args.timeout,
-                           quiet=args.quiet, executor=args.executor)
-    except ConfigError as exc:
+        config = args.config if args.config is not None else default_config()
+        result = run_suite(config, args.output, args.processes, args.domain_id, args.timeout,
+                           extra_ros_args=ros_args, quiet=args.quiet, executor=args.executor,
+                           namespace=args.namespace, publish_clock=not args.follow_clock,
+                           progress=None if args.quiet else _print_flush)
+    except (ConfigError, FileNotFoundError) as exc:
         print(f"capture-suite: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     print(format_summary(result))
@@ -433,6 +500,10 @@ def main(argv: list[str] | None = None) -> int:
 
         report.main([str(result.bag)])
     return 0 if result.captured and not result.error else 1
+
+
+def _print_flush(line: str) -> None:
+    print(line, flush=True)
 
 
 if __name__ == "__main__":
