@@ -51,6 +51,20 @@ def test_layout(install: Path) -> None:
     assert (share / "capture_planner" / "urdf" / "paper_planar_arm.urdf").is_file()
 
 
+def test_default_config_comes_from_the_share_folder(install: Path, tmp_path: Path) -> None:
+    """Installed (no source tree next to the modules), the tools' default scenario is the one in
+    share/capture_planner/config, found through the ament index, from any working directory."""
+    prefix = install / "capture_planner"
+    site = next(prefix.glob("lib/python3*/site-packages"))
+    env = dict(os.environ, PYTHONPATH=str(site), AMENT_PREFIX_PATH=str(prefix))
+    proc = subprocess.run([sys.executable, "-c", "from capture_planner.cli_flags import "
+                           "default_config; print(default_config())"], env=env, cwd=tmp_path,
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert Path(proc.stdout.strip()) == (prefix / "share" / "capture_planner" / "config" /
+                                         "paper_table1.yaml").resolve()
+
+
 def test_every_node_starts_from_the_install(install: Path, ros_context, wait_for) -> None:
     from rclpy.node import Node
 
@@ -66,7 +80,7 @@ def test_every_node_starts_from_the_install(install: Path, ros_context, wait_for
         for exe in NODES:
             args = [str(prefix / "lib" / "capture_planner" / exe)]
             if exe == "recorder":
-                args += ["--bag", str(install.parent / "probe.mcap")]
+                args += ["--output", str(install.parent / "probe.mcap")]
             args += ["--ros-args", "--params-file", str(config), "-p", "use_sim_time:=true"]
             if exe == "dynamics_sim":
                 args += ["-p", "autostart:=false"]

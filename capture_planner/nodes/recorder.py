@@ -10,7 +10,7 @@ publishers per topic, e.g. ``received/joint_states``, ``publishers/joint_states`
 
 Command line (console script ``recorder``)::
 
-    recorder --bag bags/run.mcap [--topics /joint_states /target/state ...]
+    recorder --output bags/run.mcap [--topics /joint_states /target/state ...]
              [--chunk-size BYTES] [--compression zstd|lz4|none] [--flush-interval S]
 
 ``--topics`` entries are registry topics (recorded in the recorder's namespace; a full name such
@@ -40,6 +40,7 @@ from capture_msgs_py import diagnostics as diag
 from capture_msgs_py.qos import DIAGNOSTICS_QOS, STATE_QOS, qos_to_dict, recorder_qos
 from capture_msgs_py.topics import DIAGNOSTICS, TOPICS, message_class, registry_key, topic_spec
 from capture_planner.bag import DEFAULT_CHUNK_SIZE, BagWriter
+from capture_planner.cli_flags import add_output
 
 _STOP = object()
 
@@ -291,7 +292,7 @@ def main(argv: list[str] | None = None) -> int:
     rclpy.init(args=argv)
     args_wo_ros = rclpy.utilities.remove_ros_args(argv)[1:]
     p = argparse.ArgumentParser(prog="recorder", description=__doc__.split("\n\n")[0])
-    p.add_argument("--bag", type=Path, default=None, help="output .mcap (default bags/capture_<time>.mcap)")
+    add_output(p, "output .mcap (default bags/capture_<time>.mcap)", "--bag")
     p.add_argument("--topics", nargs="+", default=None,
                    help="topics to record (default: all registry topics); /name:pkg/msg/Type for others")
     p.add_argument("--chunk-size", type=int, default=DEFAULT_CHUNK_SIZE, help="chunk size, bytes")
@@ -299,7 +300,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--flush-interval", type=float, default=2.0,
                    help="close a chunk at least every S seconds (0: only when full)")
     args = p.parse_args(args_wo_ros)
-    bag = args.bag or _default_bag()
+    bag = Path(args.output) if args.output else _default_bag()
     try:
         node = Recorder(bag, args.topics, chunk_size=args.chunk_size,
                         compression=args.compression, flush_interval_s=args.flush_interval)

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from capture_planner.bag import BagError, BagReader
+from capture_planner.cli_flags import add_output
 
 REPORT_TOPICS = ("/joint_states", "/base/odom", "/end_effector/pose", "/base/reaction_wrench",
                  "/planner/trajectory", "/capture/prediction", "/diagnostics", "/target/truth")
@@ -291,8 +292,8 @@ def save_figures(run: RunData, out_dir: Path, effort_limits: list[float] | None 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="capture-report", description=__doc__.split("\n\n")[0])
     p.add_argument("bag", help="MCAP bag written by capture-suite")
-    p.add_argument("--out", default=None, help="folder for the PNG figures (default: next to the "
-                   "bag, <bag stem>_figures/)")
+    add_output(p, "folder for the PNG figures (default: next to the bag, <bag stem>_figures/)",
+               "--out")
     p.add_argument("--effort-limit", type=float, nargs="*", default=None,
                    help="torque limits to draw [N m] (default: 3 N m, the paper's)")
     args = p.parse_args(argv)
@@ -305,7 +306,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"capture-report: {args.bag}")
     for k, v in m.items():
         print(f"  {k:26s}: {v}")
-    out = Path(args.out) if args.out else Path(args.bag).with_suffix("").parent / (
+    out = Path(args.output) if args.output else Path(args.bag).with_suffix("").parent / (
         Path(args.bag).stem + "_figures")
     limits = args.effort_limit if args.effort_limit is not None else [3.0]
     for path in save_figures(run, out, limits):

@@ -22,7 +22,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-from capture_planner.suite.flags import (
+from capture_planner.cli_flags import (
     add_config,
     add_output,
     default_config,

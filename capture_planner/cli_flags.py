@@ -24,7 +24,7 @@ DEFAULT_SCENARIO = "paper_table1.yaml"
 def share_config_dirs() -> list[Path]:
     """Where the package's scenario files are: the source tree, then the installed share folder
     (ament index, else the install prefix of this interpreter)."""
-    dirs = [Path(__file__).resolve().parents[2] / "config"]
+    dirs = [Path(__file__).resolve().parents[1] / "config"]
     try:
         from ament_index_python.packages import get_package_share_directory
 
