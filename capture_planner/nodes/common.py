@@ -25,6 +25,7 @@ from capture_msgs_py import TOPICS, diagnostics
 from capture_msgs_py.topics import DIAGNOSTICS
 from capture_planner.core.config import SCHEMA, SCHEMA_BY_KEY, ConfigError, Scenario, scenario_from_dict
 from capture_planner.core.time_policy import TIME_POLICY_KEYS, StampCheck, TimePolicy
+from capture_planner.nodes import announce
 from capture_planner.nodes.parameters import (
     MissingParameterError,
     declare_scenario_parameters,
@@ -92,7 +93,9 @@ class DiagnosticsPublisher:
 
     Every ``publish`` states the whole status (values replace the previous ones).  A steady
     (wall-clock) heartbeat republishes the current status every ``heartbeat_s``, so a late
-    subscriber learns it too and it flows before sim time starts."""
+    subscriber learns it too and it flows before sim time starts.  The node's log gets one INFO
+    line at the first heartbeat (what the node waits for) and a line on every change of state
+    (``nodes.announce``)."""
 
     def __init__(self, node: Node, task: str, heartbeat_s: float = 1.0) -> None:
         self.node = node
@@ -103,6 +106,8 @@ class DiagnosticsPublisher:
         self.message = "starting"
         self.values: dict[str, Any] = {}
         self._lock = threading.Lock()
+        self._logged_state: tuple[int, str] | None = None
+        self._announced = False
         if heartbeat_s > 0:
             self._timer = node.create_timer(heartbeat_s, self._heartbeat,
                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -113,6 +118,16 @@ class DiagnosticsPublisher:
                  for k, v in values.items()}
         with self._lock:
             self.level, self.message, self.values = level, message, clean
+            state = announce.state_of(level, message)
+            changed, self._logged_state = state != self._logged_state, state
+        if changed:
+            self._announce()
+            announce.log_state(self.node, level, message)
+
+    def _announce(self) -> None:
+        if not self._announced:
+            self._announced = True
+            self.node.get_logger().info(announce.startup_line(self.node))
 
     def publish(self, level: int, message: str, **values: Any) -> None:
         """Record and publish a status now, stamped with the node clock."""
@@ -121,6 +136,7 @@ class DiagnosticsPublisher:
 
     def _heartbeat(self) -> None:
         try:
+            self._announce()
             self._send()
         except Exception:
             pass
