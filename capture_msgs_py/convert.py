@@ -36,6 +36,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from capture_planner.core.rotations import quat_to_rot, quat_to_yaw, yaw_to_quat
+
 ArrayLike = Sequence[float] | np.ndarray
 #: A stamp: float/int seconds, or a builtin_interfaces/Time message.
 StampLike = float | int | TimeMsg
@@ -124,29 +126,23 @@ def _mat(a: ArrayLike | None, shape: tuple[int, int], name: str) -> np.ndarray:
 def quaternion_to_rotation_matrix(q: ArrayLike) -> np.ndarray:
     """Unit quaternion [x, y, z, w] -> 3x3 rotation matrix R (v_parent = R @ v_child).
 
-    The quaternion is normalised first; a zero quaternion raises ``ValueError``.
+    The quaternion is normalised first; a zero quaternion raises ``ValueError``.  (The project's
+    one quaternion helper, ``core.rotations``, does the work.)
     """
-    x, y, z, w = _vec(q, 4, "quaternion")
-    n = np.sqrt(x * x + y * y + z * z + w * w)
-    if not n > 0.0:
+    v = _vec(q, 4, "quaternion")
+    if not np.linalg.norm(v) > 0.0:
         raise ValueError("quaternion has zero norm")
-    x, y, z, w = x / n, y / n, z / n, w / n
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    return quat_to_rot(v)
 
 
 def yaw_to_quaternion(yaw: float) -> np.ndarray:
     """Planar yaw (rad, about +z) -> quaternion [x, y, z, w]."""
-    return np.array([0.0, 0.0, np.sin(0.5 * yaw), np.cos(0.5 * yaw)])
+    return yaw_to_quat(yaw)
 
 
 def quaternion_to_yaw(q: ArrayLike) -> float:
     """Quaternion [x, y, z, w] -> yaw (rad, in (-pi, pi]) of the rotation's z-y-x Euler angles."""
-    x, y, z, w = _vec(q, 4, "quaternion")
-    return float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+    return quat_to_yaw(_vec(q, 4, "quaternion"))
 
 
 def twist_world_to_child(quaternion: ArrayLike, linear_world: ArrayLike,

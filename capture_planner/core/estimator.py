@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 from scipy.linalg import expm
 
+from capture_planner.core.rotations import quat_exp, quat_log
 from capture_planner.core.target import (
     TargetProperties,
     TargetState,
@@ -68,26 +69,6 @@ def skew(v: np.ndarray) -> np.ndarray:
     """Cross-product matrix ``[v]x`` with ``[v]x u = v x u``."""
     x, y, z = v
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-
-
-def quat_exp(dtheta: np.ndarray) -> np.ndarray:
-    """Unit quaternion ``[x, y, z, w]`` of the rotation vector ``dtheta`` [rad]."""
-    dtheta = np.asarray(dtheta, dtype=float)
-    angle = float(np.linalg.norm(dtheta))
-    if angle < 1e-12:
-        return quat_normalize_safe(np.r_[0.5 * dtheta, 1.0])
-    return np.r_[math.sin(0.5 * angle) * dtheta / angle, math.cos(0.5 * angle)]
-
-
-def quat_log(q: np.ndarray) -> np.ndarray:
-    """Rotation vector [rad] of a unit quaternion (shortest rotation: the sign is chosen w >= 0)."""
-    q = np.asarray(q, dtype=float)
-    if q[3] < 0.0:
-        q = -q
-    s = float(np.linalg.norm(q[:3]))
-    if s < 1e-12:
-        return 2.0 * q[:3]
-    return 2.0 * math.atan2(s, q[3]) * q[:3] / s
 
 
 def quat_normalize_safe(q: np.ndarray) -> np.ndarray:

@@ -38,6 +38,16 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from .rotations import (  # noqa: F401  (re-exported: the project's one quaternion helper)
+    quat_conjugate,
+    quat_from_axis_angle,
+    quat_multiply,
+    quat_normalize,
+    quat_rotate,
+    quat_to_rot,
+    rot_to_quat,
+)
+
 #: Accepted deviation of a given quaternion's norm from 1 (it is then renormalised exactly).
 QUAT_NORM_TOLERANCE = 1e-6
 #: Rotation per integrator step [rad] and largest step [s] (see the module docstring).
@@ -84,26 +94,9 @@ def _vector(name: str, value: Any, n: int) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------------------------
-# quaternion utilities ([x, y, z, w], Hamilton, body -> world)
+# quaternion utilities ([x, y, z, w], Hamilton, body -> world): the project's one helper,
+# core.rotations, re-exported here for the modules that import them from target
 # --------------------------------------------------------------------------------------------
-def quat_normalize(q: np.ndarray) -> np.ndarray:
-    """Unit quaternion(s) along the last axis."""
-    q = np.asarray(q, dtype=float)
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
-
-
-def quat_multiply(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Hamilton product ``p (x) q`` of [x, y, z, w] quaternions (broadcast over leading axes)."""
-    p = np.asarray(p, dtype=float)
-    q = np.asarray(q, dtype=float)
-    px, py, pz, pw = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
-    qx, qy, qz, qw = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.stack([pw * qx + px * qw + py * qz - pz * qy,
-                     pw * qy - px * qz + py * qw + pz * qx,
-                     pw * qz + px * qy - py * qx + pz * qw,
-                     pw * qw - px * qx - py * qy - pz * qz], axis=-1)
-
-
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Cross product along the last axis (broadcast; faster than ``np.cross`` for small arrays)."""
     a = np.asarray(a, dtype=float)
@@ -111,64 +104,6 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
                      a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
                      a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
-
-
-def quat_conjugate(q: np.ndarray) -> np.ndarray:
-    """Conjugate (= inverse for unit quaternions)."""
-    q = np.asarray(q, dtype=float)
-    return np.concatenate([-q[..., :3], q[..., 3:]], axis=-1)
-
-
-def quat_to_rot(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix/matrices (..., 3, 3) of unit quaternion(s) (..., 4): body -> world."""
-    q = np.asarray(q, dtype=float)
-    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    r = np.empty(q.shape[:-1] + (3, 3))
-    r[..., 0, 0] = 1 - 2 * (y * y + z * z)
-    r[..., 0, 1] = 2 * (x * y - z * w)
-    r[..., 0, 2] = 2 * (x * z + y * w)
-    r[..., 1, 0] = 2 * (x * y + z * w)
-    r[..., 1, 1] = 1 - 2 * (x * x + z * z)
-    r[..., 1, 2] = 2 * (y * z - x * w)
-    r[..., 2, 0] = 2 * (x * z - y * w)
-    r[..., 2, 1] = 2 * (y * z + x * w)
-    r[..., 2, 2] = 1 - 2 * (x * x + y * y)
-    return r
-
-
-def rot_to_quat(r: np.ndarray) -> np.ndarray:
-    """Unit quaternion [x, y, z, w] (w >= 0) of a rotation matrix (3, 3) (Shepperd's method)."""
-    r = np.asarray(r, dtype=float)
-    tr = np.trace(r)
-    diag = np.diag(r)
-    k = int(np.argmax(np.r_[tr, diag]))
-    if k == 0:
-        s = 2.0 * math.sqrt(1.0 + tr)
-        q = np.array([(r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s,
-                      0.25 * s])
-    else:
-        i = k - 1
-        j, m = (i + 1) % 3, (i + 2) % 3
-        s = 2.0 * math.sqrt(1.0 + r[i, i] - r[j, j] - r[m, m])
-        q = np.empty(4)
-        q[i] = 0.25 * s
-        q[j] = (r[j, i] + r[i, j]) / s
-        q[m] = (r[m, i] + r[i, m]) / s
-        q[3] = (r[m, j] - r[j, m]) / s
-    q = q / np.linalg.norm(q)
-    return -q if q[3] < 0 else q
-
-
-def quat_from_axis_angle(axis: Sequence[float], angle: float) -> np.ndarray:
-    """Quaternion of a rotation by ``angle`` [rad] about ``axis`` (normalised here)."""
-    a = np.asarray(axis, dtype=float)
-    a = a / np.linalg.norm(a)
-    return np.r_[a * math.sin(0.5 * angle), math.cos(0.5 * angle)]
-
-
-def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Rotate body vector(s) ``v`` (..., 3) to world with unit quaternion(s) ``q`` (..., 4)."""
-    return np.einsum("...ij,...j->...i", quat_to_rot(q), np.asarray(v, dtype=float))
 
 
 # --------------------------------------------------------------------------------------------
