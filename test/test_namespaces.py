@@ -2,7 +2,7 @@
 bag.  Topics are relative, so ``--namespace`` moves a whole suite; /clock is global (ROS's rule),
 so the second suite's simulator follows the first's clock instead of publishing its own.
 
-Short scenario: the paper's, observed 15 s instead of 40 s, nominal plan, 2 cm tolerance."""
+Short scenario: the paper's, observed 20 s instead of 40 s, nominal plan, 2 cm tolerance."""
 
 from __future__ import annotations
 
@@ -23,8 +23,10 @@ def _short_config(folder: Path) -> Path:
     params = doc["/**"]["ros__parameters"]
     params["scenario"]["urdf"] = str(ROOT / "urdf" / Path(params["scenario"]["urdf"]).name)
     # This test is about namespaces (test_suite holds the paper's 1 cm): a shorter observation,
-    # replanning on smaller moves of the estimate, a 2 cm capture tolerance.
-    params["sim"].update(observation_time=15.0, timeout=8.0, capture_tolerance=0.02)
+    # replanning on smaller moves of the estimate, a 2 cm capture tolerance; two suites share the
+    # process and the machine, so sim time runs only 2.5x faster than the wall clock.
+    params["sim"].update(observation_time=20.0, timeout=8.0, capture_tolerance=0.02,
+                         real_time_factor=2.5)
     params["planner"].update(samples=0, replan_tolerance=0.003)
     path = folder / "short.yaml"
     path.write_text(yaml.safe_dump(doc))
