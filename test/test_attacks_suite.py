@@ -74,7 +74,7 @@ class Attacker:
         for name, st in diagnostics.parse_array(msg).items():
             if st["level"] == diagnostics.ERROR:
                 with self.lock:
-                    self.errors.append(dict(st, node=name))
+                    self.errors.append(dict(st, node=diagnostics.node_of(name)))
 
     def _on_clock(self, msg: Any) -> None:
         self.clock = time_to_seconds(msg.clock)

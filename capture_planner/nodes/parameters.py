@@ -205,10 +205,19 @@ def follow_clock(node: Node, until: float, stop: Any, poll_s: float = 0.002) -> 
 
 
 def wants_help(argv: list[str]) -> bool:
-    """True when the non-ROS command-line arguments ask for help."""
-    from rclpy.utilities import remove_ros_args
-
-    return any(a in ("-h", "--help") for a in remove_ros_args(argv)[1:])
+    """True when the non-ROS command-line arguments ask for help.  Scanned by hand, not with
+    rclpy's ``remove_ros_args``: that parses the ROS arguments with rcl, which fails (with a
+    traceback) on a bad parameter file before the node's own one-line check can report it."""
+    own: list[str] = []
+    in_ros = False
+    for a in argv[1:]:
+        if a == "--ros-args":
+            in_ros = True
+        elif a == "--" and in_ros:
+            in_ros = False
+        elif not in_ros:
+            own.append(a)
+    return any(a in ("-h", "--help") for a in own)
 
 
 __all__ = ["MissingParameterError", "follow_clock", "apply_runtime_parameters", "declare_node_parameter",

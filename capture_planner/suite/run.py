@@ -349,7 +349,7 @@ def _check_built(node: Any) -> None:
     rather than after the discovery timeout."""
     diag = getattr(node, "diag", None)
     if diag is not None and diag.level == 2:
-        raise NodeStartError(diag.name, f"{diag.name} cannot start: {diag.message}")
+        raise NodeStartError(node.get_name(), f"{diag.name} cannot start: {diag.message}")
 
 
 def _wait_ready(monitor: _Monitor, timeout: float,
