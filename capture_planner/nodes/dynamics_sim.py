@@ -23,11 +23,11 @@ from capture_msgs_py import (
     clock_to_msg,
     diagnostics,
     joint_state_to_msg,
+    joint_trajectory_command_from_msg,
     odometry_to_msg,
     pose_stamped_to_msg,
     pose_with_covariance_to_msg,
     quaternion_to_rotation_matrix,
-    trajectory_from_msg,
     wrench_stamped_to_msg,
     yaw_to_quaternion,
 )
@@ -45,7 +45,7 @@ from capture_msgs_py.topics import (
 )
 from capture_planner.core.target import rot_to_quat
 from capture_planner.core.time_policy import StampVerdict
-from capture_planner.core.world import CaptureWorld, JointTrajectoryCommand, TrajectoryError
+from capture_planner.core.world import CaptureWorld, TrajectoryError
 from capture_planner.nodes.common import (
     DiagnosticsPublisher,
     create_topic_publisher,
@@ -54,6 +54,7 @@ from capture_planner.nodes.common import (
     node_time_policy,
     spin_node,
 )
+from capture_planner.nodes.parameters import declare_node_parameter, follow_clock
 
 
 class DynamicsSim(Node):
@@ -64,11 +65,19 @@ class DynamicsSim(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("dynamics_sim", **kwargs)
-        self.diag = DiagnosticsPublisher(self, "dynamics_sim")
-        self.declare_parameter("publish_rate", 10.0)
-        self.declare_parameter("autostart", True)
-        self.declare_parameter("stop_after_capture", 1.0)
-        self.scenario = load_node_scenario(self, self.diag)
+        self.diag = DiagnosticsPublisher(self, "simulation")
+        declare_node_parameter(self, "publish_rate", 10.0, "Rate of the state topics and /clock "
+                               "[Hz, sim time].", lower=1e-3)
+        declare_node_parameter(self, "autostart", True, "Start stepping at construction; setting "
+                               "it true later starts a waiting simulator.", read_only=False)
+        declare_node_parameter(self, "stop_after_capture", 1.0, "Keep simulating this long after "
+                               "the capture [s, sim time].", lower=0.0)
+        self.publish_clock = declare_node_parameter(
+            self, "publish_clock", True, "Publish /clock (the time source of the suite); false: "
+            "follow the /clock of another simulator on the domain (several namespaced suites "
+            "share the one global /clock) and step to its time.")
+        self.scenario = load_node_scenario(self, self.diag, required=("scenario.urdf",
+                                                                      "initial.joint_positions"))
         self.time_policy = node_time_policy(self.scenario)
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -110,16 +119,8 @@ class DynamicsSim(Node):
         assert world is not None
         verdict = ""  # the time policy's verdict when it rejects the start (a typed value)
         try:
-            data = trajectory_from_msg(msg)
-            if list(data.joint_names) != list(self.joint_names):
-                raise TrajectoryError(f"joint names {data.joint_names} do not match "
-                                      f"{self.joint_names}")
-            if data.positions is None or data.velocities is None or data.efforts is None:
-                raise TrajectoryError("trajectory needs positions, velocities and efforts")
-            cmd = JointTrajectoryCommand(start=data.start, times=np.asarray(data.times),
-                                         positions=data.positions, velocities=data.velocities,
-                                         efforts=data.efforts, accelerations=data.accelerations)
             with self._lock:
+                cmd = joint_trajectory_command_from_msg(msg, world.t, self.joint_names)
                 check = self.time_policy.check_trajectory_start(
                     msg_topic(PLANNER_TRAJECTORY), cmd.start, world.t, earliest_start=world.t0)
                 if not check.ok and check.verdict is not StampVerdict.STALE:
@@ -196,6 +197,10 @@ class DynamicsSim(Node):
             # a core at most), so the nodes sharing this process keep up: the run slows down
             # instead of starving them.
             now = time.monotonic()
+            if not self.publish_clock:  # follow the domain's /clock: wait until it passes us
+                self._stop.wait((now - tick) * rest_per_work)
+                follow_clock(self, world.t + steps_per_pub * world.dt, self._stop)
+                continue
             lag = world.t / rtf - (now - wall0)
             self._stop.wait(max(lag, (now - tick) * rest_per_work))
 
@@ -211,7 +216,8 @@ class DynamicsSim(Node):
     def _publish(self, world: CaptureWorld) -> None:
         t = world.t
         m = world.model
-        self.pubs[CLOCK].publish(clock_to_msg(t))
+        if self.publish_clock:
+            self.pubs[CLOCK].publish(clock_to_msg(t))
         self.pubs[JOINT_STATES].publish(joint_state_to_msg(t, self.joint_names, world.theta,
                                                            world.dtheta, world.tau))
         q, v = world.q, world.v

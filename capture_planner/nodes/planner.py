@@ -2,8 +2,10 @@
 
 Inputs: ``/capture/prediction`` (header.stamp = t_f, pose = grasp point), ``/joint_states`` and
 ``/base/odom`` (the robot's state for the initial boundary).  Output: ``/planner/trajectory``
-(``header.stamp`` = start time; points with time_from_start, positions, velocities,
-accelerations and efforts = the planned torques tau*; a one-point trajectory is a hold).
+as a ros2_control joint_trajectory_controller accepts it (``capture_msgs_py.convert``:
+``header.stamp`` = the start, zero when the start is immediate; points with time_from_start,
+positions, velocities, accelerations, and the planned torques tau* as ``effort`` only for
+``planner.command_interface: effort``; the hold command is JTC's one-point hold).
 
 A thin adapter: every closed-loop decision (when to plan, replan during the approach, commit,
 hold and why, latency allowance, freeze before capture, timeout) is ``core.supervisor.Supervisor``'s
@@ -32,13 +34,14 @@ from sensor_msgs.msg import JointState
 from capture_msgs_py import (
     TOPICS,
     all_finite,
+    controller_trajectory_to_msg,
     diagnostics,
+    hold_trajectory_to_msg,
     joint_state_from_msg,
     odometry_from_msg,
     quaternion_norm_ok,
     quaternion_to_yaw,
     time_to_seconds,
-    trajectory_to_msg,
 )
 from capture_msgs_py.frames import GRASP_POINT, WORLD
 from capture_msgs_py.status import CODE, PHASE, REASON
@@ -66,8 +69,8 @@ class Planner(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("planner", **kwargs)
-        self.diag = DiagnosticsPublisher(self, "planner")
-        self.scenario = load_node_scenario(self, self.diag)
+        self.diag = DiagnosticsPublisher(self, "planning")
+        self.scenario = load_node_scenario(self, self.diag, required=("scenario.urdf",))
         self._lock = threading.RLock()
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="planner-solve")
         self.plans_published = 0
@@ -128,6 +131,26 @@ class Planner(Node):
             self.diag.publish(diagnostics.OK, "planning process restarted (a request in "
                               "flight is planned again)", planner_process=status.value,
                               restarts=restarts + 1)
+
+    #: Runtime parameters the planning process compiles in: changing one rebuilds it.
+    PROCESS_KEYS = frozenset({"planner.samples", "planner.sampler", "planner.seed",
+                              "planner.sigma_initial", "planner.sigma_final"})
+
+    def on_parameters_changed(self, changed: dict[str, Any]) -> None:
+        """New runtime parameter values (``nodes.parameters``; ``self.scenario`` already has
+        them): sampling settings rebuild the planning process before the next plan (queued behind
+        a running solve); tolerances and the start delay apply at their next use."""
+        if self.scenario is None or not self.PROCESS_KEYS & set(changed):
+            return
+        old = self.planner
+
+        def rebuild() -> None:
+            if old is not None:
+                old.close()
+            self._build()
+
+        self.diag.publish(diagnostics.WARN, "rebuilding the planning process for new parameters")
+        self._ready = self._pool.submit(rebuild)
 
     def close(self) -> None:
         for process in (self.planner, self._starting):
@@ -245,15 +268,14 @@ class Planner(Node):
                 tr = a.trajectory
                 acc = tr.accelerations if tr.accelerations is not None else \
                     np.zeros_like(tr.velocities)
-                self.pub.publish(trajectory_to_msg(self.joint_names, tr.start, tr.times,
-                                                   tr.positions, tr.velocities, acc, tr.efforts))
+                self.pub.publish(controller_trajectory_to_msg(
+                    self.joint_names, tr.start, now, tr.times, tr.positions, tr.velocities, acc,
+                    tr.efforts, self.scenario["planner.command_interface"]))
                 self.plans_published += 1
                 self.published.append((tr.start, tr.end))
             elif isinstance(a, sv.Hold):
-                k = len(a.positions)
-                self.pub.publish(trajectory_to_msg(self.joint_names, a.stamp, [0.0],
-                                                   a.positions[None, :], np.zeros((1, k)),
-                                                   np.zeros((1, k)), np.zeros((1, k))))
+                self.pub.publish(hold_trajectory_to_msg(
+                    self.joint_names, a.positions, self.scenario["planner.command_interface"]))
                 self.get_logger().error(f"no feasible plan: {a.detail}")
 
     def _solve(self, request: sv.RequestPlan) -> None:

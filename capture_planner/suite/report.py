@@ -15,13 +15,14 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from capture_planner.bag import BagError, BagReader
+from capture_planner.cli_flags import add_output
 
 REPORT_TOPICS = ("/joint_states", "/base/odom", "/end_effector/pose", "/base/reaction_wrench",
                  "/planner/trajectory", "/capture/prediction", "/diagnostics", "/target/truth")
@@ -60,49 +61,54 @@ def read_run(bag: str | Path) -> RunData:
     from rclpy.serialization import deserialize_message
 
     from capture_msgs_py import diagnostics, odometry_from_msg, quaternion_to_yaw, trajectory_from_msg
-    from capture_msgs_py.topics import message_class
+    from capture_msgs_py.topics import message_class, registry_key
 
     reader = BagReader(bag)
     if reader.truncated:
         reader = BagReader(bag, recover=True)
     run = RunData(counts=dict(reader.message_counts))
     jt, jp, je, bt, bxy, byaw, bq, tt, txyz, wt, wtq = ([] for _ in range(11))
-    for m in reader.messages(topics=REPORT_TOPICS):
+    # A namespaced suite's bag names them /<namespace>/joint_states ...: match registry keys.
+    wanted = [t for t in reader.topics if registry_key(t) in REPORT_TOPICS]
+    for m in reader.messages(topics=wanted):
         msg = deserialize_message(m.data, message_class(m.type))
-        if m.topic == "/joint_states":
+        key = registry_key(m.topic)
+        if key == "/joint_states":
             jt.append(_stamp(msg))
             jp.append(list(msg.position))
             je.append(list(msg.effort) if len(msg.effort) else [math.nan] * len(msg.position))
             run.joint_names = list(msg.name)
-        elif m.topic == "/base/odom":
+        elif key == "/base/odom":
             od = odometry_from_msg(msg)
             bt.append(od.stamp)
             bxy.append(od.position)
             byaw.append(quaternion_to_yaw(od.quaternion))
             bq.append(list(od.quaternion))
-        elif m.topic == "/end_effector/pose":
+        elif key == "/end_effector/pose":
             p = msg.pose.position
             tt.append(_stamp(msg))
             txyz.append([p.x, p.y, p.z])
-        elif m.topic == "/base/reaction_wrench":
+        elif key == "/base/reaction_wrench":
             w = msg.wrench.torque
             wt.append(_stamp(msg))
             wtq.append([w.x, w.y, w.z])
-        elif m.topic == "/planner/trajectory" and len(msg.points) > 1:  # not a hold command
+        elif key == "/planner/trajectory" and len(msg.points) > 1:  # not a hold command
             traj = trajectory_from_msg(msg)
+            if traj.start == 0.0:  # zero stamp: JTC's "start now", i.e. when it was received
+                traj = replace(traj, start=m.log_time_ns * 1e-9)
             # the committed plan: the last one starting where the first did (replans during the
             # approach start later and go to ``replans``)
             if run.plan is None or traj.start <= run.plan.start + 1e-9:
                 run.plan = traj
             else:
                 run.replans.append(traj)
-        elif m.topic == "/capture/prediction":
+        elif key == "/capture/prediction":
             run.prediction = odometry_from_msg(msg, twist_in_world=True)
-        elif m.topic == "/diagnostics":
+        elif key == "/diagnostics":
             for st in msg.status:
                 d = diagnostics.status_to_dict(st)
-                run.statuses[st.name] = d
-                if st.name == "dynamics_sim" and "miss_distance" in d.get("values", {}):
+                run.statuses[d["node"]] = d
+                if d["node"] == "dynamics_sim" and "miss_distance" in d.get("values", {}):
                     run.outcome = d["values"]
     run.joint_t, run.joint_pos, run.joint_eff = np.array(jt), np.array(jp), np.array(je)
     run.base_t, run.base_xy, run.base_yaw = np.array(bt), np.array(bxy).reshape(-1, 3), \
@@ -295,8 +301,8 @@ def save_figures(run: RunData, out_dir: Path, effort_limits: list[float] | None 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="capture-report", description=__doc__.split("\n\n")[0])
     p.add_argument("bag", help="MCAP bag written by capture-suite")
-    p.add_argument("--out", default=None, help="folder for the PNG figures (default: next to the "
-                   "bag, <bag stem>_figures/)")
+    add_output(p, "folder for the PNG figures (default: next to the bag, <bag stem>_figures/)",
+               "--out")
     p.add_argument("--effort-limit", type=float, nargs="*", default=None,
                    help="torque limits to draw [N m] (default: 3 N m, the paper's)")
     args = p.parse_args(argv)
@@ -309,7 +315,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"capture-report: {args.bag}")
     for k, v in m.items():
         print(f"  {k:26s}: {v}")
-    out = Path(args.out) if args.out else Path(args.bag).with_suffix("").parent / (
+    out = Path(args.output) if args.output else Path(args.bag).with_suffix("").parent / (
         Path(args.bag).stem + "_figures")
     limits = args.effort_limit if args.effort_limit is not None else [3.0]
     for path in save_figures(run, out, limits):
