@@ -16,7 +16,9 @@ from nav_msgs.msg import Odometry
 from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
+from visualization_msgs.msg import MarkerArray
 
 from capture_msgs_py.qos import CLOCK_QOS, DIAGNOSTICS_QOS, LATCHED_QOS, SENSOR_QOS, STATE_QOS
 
@@ -31,6 +33,8 @@ BASE_REACTION_WRENCH = "/base/reaction_wrench"
 TARGET_TRUTH = "/target/truth"
 CLOCK = "/clock"
 DIAGNOSTICS = "/diagnostics"
+SCENE = "/visualization/scene"
+ROBOT_DESCRIPTION = "/robot_description"
 
 
 @dataclass(frozen=True)
@@ -70,6 +74,11 @@ TOPICS: dict[str, TopicSpec] = {
                   "simulated ground truth of the target: pose in world, twist in target"),
         TopicSpec(CLOCK, Clock, CLOCK_QOS, "simulation time"),
         TopicSpec(DIAGNOSTICS, DiagnosticArray, DIAGNOSTICS_QOS, "node diagnostics"),
+        TopicSpec(SCENE, MarkerArray, STATE_QOS,
+                  "3-D scene in world: robot, target, grasp point, tip trail (simulator, namespaces "
+                  "truth/*) and predicted capture pose, planned tip path (planner, plan/*)"),
+        TopicSpec(ROBOT_DESCRIPTION, String, LATCHED_QOS,
+                  "the simulated robot's URDF (transient local, the ROS convention)"),
     )
 }
 
@@ -114,6 +123,6 @@ def topic_qos(topic: str) -> QoSProfile:
 __all__ = [
     "TARGET_MEASUREMENT", "TARGET_STATE", "CAPTURE_PREDICTION", "PLANNER_TRAJECTORY",
     "JOINT_STATES", "BASE_ODOM", "END_EFFECTOR_POSE", "BASE_REACTION_WRENCH", "TARGET_TRUTH",
-    "CLOCK", "DIAGNOSTICS", "TopicSpec", "TOPICS", "type_name", "message_class", "topic_type",
+    "CLOCK", "DIAGNOSTICS", "SCENE", "ROBOT_DESCRIPTION", "TopicSpec", "TOPICS", "type_name", "message_class", "topic_type",
     "topic_qos",
 ]

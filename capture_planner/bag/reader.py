@@ -325,6 +325,10 @@ class BagReader:
         """Total number of messages."""
         return sum(t.message_count for t in self._topics.values())
 
+    def metadata(self) -> dict[str, dict[str, str]]:
+        """The bag's MCAP metadata records by name (e.g. ``rosbag2``, the scenario)."""
+        return {k: dict(v) for k, v in self._metadata.items()}
+
     def rosbag2_metadata(self) -> dict[str, Any] | None:
         """The parsed ``rosbag2``/``serialized_metadata`` record, or None if absent."""
         text = self._metadata.get("rosbag2", {}).get("serialized_metadata")

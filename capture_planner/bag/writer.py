@@ -211,6 +211,15 @@ class BagWriter:
             if self._max_ns is None or log > self._max_ns:
                 self._max_ns = log
 
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """Add an MCAP metadata record ``name`` with string key-values (e.g. the scenario); it is
+        written at once, so a bag cut short keeps it when it came before the cut."""
+        with self._lock:
+            self._check_open()
+            if name == "rosbag2":
+                raise BagError("metadata name 'rosbag2' is reserved for the bag's own metadata")
+            self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+
     def flush(self) -> None:
         """Close the current chunk now and write it to the file (no fsync)."""
         with self._lock:

@@ -355,6 +355,14 @@ SCHEMA: tuple[Param, ...] = (
           check=_positive),
     Param("time.max_trajectory_lead", "double", 10.0, "Reject a trajectory starting more than "
           "this after the receiving node's clock [s, sim time].", check=_positive),
+    # --- visualisation (the /visualization/scene topic, the animation) ---------------------
+    Param("viz.scene_rate", "double", 10.0, "Publish /visualization/scene at most this often [Hz, "
+          "sim time]; 0 disables the scene.", check=_non_negative),
+    Param("viz.trail_length", "int", 2000, "Points kept in the end-effector trail.",
+          check=_positive),
+    Param("viz.base_half_size", "double_array", [0.0, 0.0, 0.0], "Half extents [x, y, z] of the "
+          "base box drawn [m]; zeros: a cube reaching the arm's first joint.", length=3,
+          check=_all_non_negative),
 )
 
 SCHEMA_BY_KEY: dict[str, Param] = {p.key: p for p in SCHEMA}

@@ -53,6 +53,7 @@ from capture_planner.nodes.common import (
     node_time_policy,
     spin_node,
 )
+from capture_planner.viz.publishers import TruthScenePublisher
 
 
 class DynamicsSim(Node):
@@ -86,6 +87,7 @@ class DynamicsSim(Node):
         topics = (CLOCK, JOINT_STATES, BASE_ODOM, END_EFFECTOR_POSE, BASE_REACTION_WRENCH,
                   TARGET_TRUTH, TARGET_MEASUREMENT)
         self.pubs = {name: create_topic_publisher(self, name) for name in topics}
+        self.scene = TruthScenePublisher(self, self.scenario, self.world.dyn)  # scene + URDF
         spec = TOPICS[PLANNER_TRAJECTORY]
         self.create_subscription(spec.msg_type, spec.name, self._on_trajectory, spec.qos)
         self.trajectories_accepted = 0
@@ -227,6 +229,7 @@ class DynamicsSim(Node):
         self.pubs[TARGET_TRUTH].publish(odometry_to_msg(t, WORLD, TARGET, tgt.position,
                                                         tgt.orientation, lin_body,
                                                         tgt.angular_velocity))
+        self.scene.update(world)
 
     def _report_capture(self, world: CaptureWorld) -> None:
         o = world.outcome

@@ -62,6 +62,7 @@ from capture_planner.nodes.common import (
     report_stamp,
     spin_node,
 )
+from capture_planner.viz.publishers import PlanScenePublisher
 
 #: A prediction that moves its capture time by more than this counts as new [s].
 TF_TOLERANCE = 0.02
@@ -105,6 +106,7 @@ class Planner(Node):
         self.dyn = dynamics_from_scenario(s)
         self.joint_names = self.dyn.model.joint_names
         self.pub = create_topic_publisher(self, PLANNER_TRAJECTORY)
+        self.scene = PlanScenePublisher(self, s, self.dyn.model.planar)  # predicted pose, path
         for topic, cb in ((CAPTURE_PREDICTION, self._on_prediction), (JOINT_STATES, self._on_joints),
                           (BASE_ODOM, self._on_base)):
             spec = TOPICS[topic]
@@ -344,6 +346,7 @@ class Planner(Node):
         msg = trajectory_to_msg(self.joint_names, start, result.t, theta, result.theta_dot,
                                 result.theta_ddot, tau)
         self.pub.publish(msg)
+        self.scene.plan(start, result)
         with self._lock:
             self._planned_for = pred
             self._committed_start = start

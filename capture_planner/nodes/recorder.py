@@ -12,6 +12,10 @@ Command line (console script ``recorder``)::
 
     recorder --bag bags/run.mcap [--topics /joint_states /target/state ...]
              [--chunk-size BYTES] [--compression zstd|lz4|none] [--flush-interval S]
+             [--config SCENARIO.yaml]
+
+``--config`` (or ``scenario=``) writes the scenario into the bag's metadata (record
+``capture_planner.scenario``), so the bag describes its run.
 
 ``--topics`` entries are registry topics, or ``/name:pkg/msg/Type`` for any other topic.
 Ctrl-C (SIGINT) or SIGTERM close the bag cleanly.
@@ -79,6 +83,8 @@ class Recorder(Node):
         ``None``/0: only when full.
     diagnostics_period_s:
         Period of the /diagnostics status (s, node clock); 0 disables it.
+    scenario:
+        A ``core.config.Scenario`` to store in the bag's metadata (``viz.bagmodel``).
     node_kwargs:
         Passed to ``rclpy.node.Node`` (e.g. ``context=``).
 
@@ -89,7 +95,7 @@ class Recorder(Node):
     def __init__(self, bag_path: str | Path, topics: Iterable[str] | Mapping[str, str] | None = None,
                  *, chunk_size: int = DEFAULT_CHUNK_SIZE, compression: str = "zstd",
                  flush_interval_s: float | None = 2.0, diagnostics_period_s: float = 1.0,
-                 node_name: str = "recorder", **node_kwargs: Any) -> None:
+                 node_name: str = "recorder", scenario: Any = None, **node_kwargs: Any) -> None:
         super().__init__(node_name, **node_kwargs)
         if topics is None:
             topic_types = {name: spec.type_name for name, spec in TOPICS.items()}
@@ -100,6 +106,10 @@ class Recorder(Node):
         self.bag_path = Path(bag_path)
         self.topic_types: dict[str, str] = topic_types
         self._bag = BagWriter(self.bag_path, chunk_size=chunk_size, compression=compression)
+        if scenario is not None:
+            from capture_planner.viz.bagmodel import SCENARIO_METADATA, scenario_metadata
+
+            self._bag.add_metadata(SCENARIO_METADATA, scenario_metadata(scenario))
         self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self._received: dict[str, int] = dict.fromkeys(topic_types, 0)
         self._written: dict[str, int] = dict.fromkeys(topic_types, 0)
@@ -285,11 +295,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--compression", default="zstd", choices=["zstd", "lz4", "none"])
     p.add_argument("--flush-interval", type=float, default=2.0,
                    help="close a chunk at least every S seconds (0: only when full)")
+    p.add_argument("--config", type=Path, default=None,
+                   help="scenario parameter file to store in the bag's metadata")
     args = p.parse_args(args_wo_ros)
     bag = args.bag or _default_bag()
     try:
+        scenario = None
+        if args.config is not None:
+            from capture_planner.core.config import load_scenario
+
+            scenario = load_scenario(args.config)
         node = Recorder(bag, args.topics, chunk_size=args.chunk_size,
-                        compression=args.compression, flush_interval_s=args.flush_interval)
+                        compression=args.compression, flush_interval_s=args.flush_interval,
+                        scenario=scenario)
     except Exception as exc:
         print(f"recorder: {exc}", file=sys.stderr)
         rclpy.try_shutdown()

@@ -161,7 +161,8 @@ class NodeSpinner:
 def run_suite(config: str | Path = DEFAULT_CONFIG, bag: str | Path | None = None,
               processes: bool = False, domain_id: int = 61, timeout: float = 300.0,
               extra_ros_args: list[str] | None = None, quiet: bool = False,
-              executor: str = "per-node") -> SuiteResult:
+              executor: str = "per-node", live: bool = False, live_port: int = 8765,
+              live_host: str = "127.0.0.1") -> SuiteResult:
     """Run the closed loop once; returns a SuiteResult (never raises for a failed capture)."""
     _setup_environment(domain_id)
     import rclpy
@@ -187,10 +188,14 @@ def run_suite(config: str | Path = DEFAULT_CONFIG, bag: str | Path | None = None
     nodes: list[Any] = []
     spinner = NodeSpinner(ctx, executor)
     try:
-        recorder = Recorder(bag_path, context=ctx)
+        recorder = Recorder(bag_path, context=ctx, scenario=scenario)
         monitor_node = Node("capture_suite", context=ctx)
         monitor = _Monitor(monitor_node)
         nodes += [recorder, monitor_node]
+        if live:  # the live view (Foxglove WebSocket); closed with the other nodes
+            from capture_planner.nodes.live_view import LiveView
+
+            nodes.append(LiveView(host=live_host, port=live_port, scenario=scenario, context=ctx))
         if processes:
             for name, module in NODE_MODULES.items():
                 args = [sys.executable, "-m", module, *cli, "-p", "autostart:=false"] \
@@ -416,12 +421,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quiet", action="store_true", help="silence node output in --processes mode")
     p.add_argument("--report", action="store_true",
                    help="after the run, print the bag's metrics and save Fig. 5-10 next to it")
+    p.add_argument("--live", action="store_true",
+                   help="serve every topic over Foxglove WebSocket while the run lasts")
+    p.add_argument("--port", type=int, default=8765, help="port of the live view (--live)")
+    p.add_argument("--host", default="127.0.0.1", help="address of the live view (--live)")
     args = p.parse_args(argv)
     from capture_planner.core.config import ConfigError
 
     try:
         result = run_suite(args.config, args.bag, args.processes, args.domain_id, args.timeout,
-                           quiet=args.quiet, executor=args.executor)
+                           quiet=args.quiet, executor=args.executor, live=args.live,
+                           live_port=args.port, live_host=args.host)
     except ConfigError as exc:
         print(f"capture-suite: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2

@@ -1,0 +1,70 @@
+"""Scene primitives (``capture_planner.viz.scene``) <-> ``visualization_msgs/MarkerArray``.
+
+Every marker is in frame ``world``, action ADD, lifetime 0 (kept until replaced), with the
+primitive's namespace and id, so RViz and Foxglove update it in place.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from typing import Any
+
+import numpy as np
+from geometry_msgs.msg import Point
+from std_msgs.msg import ColorRGBA
+from visualization_msgs.msg import Marker, MarkerArray
+
+from capture_msgs_py.convert import to_time_msg
+from capture_msgs_py.frames import WORLD
+
+
+def primitive_to_marker(p: Any, stamp: float, frame_id: str = WORLD) -> Marker:
+    """One primitive (``viz.scene.Primitive``) as a Marker stamped ``stamp`` [s]."""
+    m = Marker()
+    m.header.stamp = to_time_msg(stamp)
+    m.header.frame_id = frame_id
+    m.ns = p.ns
+    m.id = int(p.id)
+    m.type = int(p.shape)
+    m.action = Marker.ADD
+    pos = np.asarray(p.position, float)
+    m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(x) for x in pos)
+    q = np.asarray(p.orientation, float)
+    (m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,
+     m.pose.orientation.w) = (float(x) for x in q)
+    m.scale.x, m.scale.y, m.scale.z = (float(x) for x in np.asarray(p.scale, float))
+    m.color = ColorRGBA(r=float(p.color[0]), g=float(p.color[1]), b=float(p.color[2]),
+                        a=float(p.color[3]))
+    if p.points is not None:
+        m.points = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in
+                    np.asarray(p.points, float)]
+    return m
+
+
+def scene_to_msg(primitives: Iterable[Any], stamp: float, frame_id: str = WORLD) -> MarkerArray:
+    """A MarkerArray of the primitives, all stamped ``stamp`` [s] in ``frame_id``."""
+    return MarkerArray(markers=[primitive_to_marker(p, stamp, frame_id) for p in primitives])
+
+
+def markers_by_key(msg: MarkerArray) -> dict[tuple[str, int], Marker]:
+    """The markers of an array by (namespace, id)."""
+    return {(m.ns, m.id): m for m in msg.markers}
+
+
+def marker_points(m: Marker) -> np.ndarray:
+    """The marker's points as an (k, 3) array [m]."""
+    return np.array([[p.x, p.y, p.z] for p in m.points], float).reshape(-1, 3)
+
+
+def marker_position(m: Marker) -> np.ndarray:
+    p = m.pose.position
+    return np.array([p.x, p.y, p.z])
+
+
+def marker_orientation(m: Marker) -> np.ndarray:
+    q = m.pose.orientation
+    return np.array([q.x, q.y, q.z, q.w])
+
+
+__all__ = ["primitive_to_marker", "scene_to_msg", "markers_by_key", "marker_points",
+           "marker_position", "marker_orientation"]

@@ -1,0 +1,97 @@
+"""The scene's ROS side: what the simulator and the planner call to publish ``/visualization/scene``
+(and the simulator ``/robot_description``).  Each node keeps a few lines: build one publisher, call
+it where its state changes; the geometry is ``viz.scene``'s, the messages ``capture_msgs_py.scene``'s.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from std_msgs.msg import String
+
+from capture_msgs_py import TOPICS, odometry_from_msg, time_to_seconds
+from capture_msgs_py.scene import scene_to_msg
+from capture_msgs_py.topics import CAPTURE_PREDICTION, ROBOT_DESCRIPTION, SCENE
+from capture_planner.core.config import Scenario
+from capture_planner.core.dynamics import FreeFloatingDynamics
+from capture_planner.viz.scene import PlanScene, TruthScene
+
+
+def _publisher(node: Node, topic: str) -> Any:
+    from capture_planner.nodes.common import create_topic_publisher
+
+    return create_topic_publisher(node, topic)
+
+
+class TruthScenePublisher:
+    """The simulator's scene at ``viz.scene_rate`` (sim time) and its URDF, latched, once."""
+
+    def __init__(self, node: Node, scenario: Scenario, dynamics: FreeFloatingDynamics) -> None:
+        rate = float(scenario["viz.scene_rate"])
+        self.period = 1.0 / rate if rate > 0 else None
+        self.next_t = -np.inf
+        self.scene = TruthScene(scenario, dynamics) if self.period is not None else None
+        self.pub = _publisher(node, SCENE) if self.period is not None else None
+        self.description = _publisher(node, ROBOT_DESCRIPTION)
+        urdf = scenario.resolve_path(scenario["scenario.urdf"])
+        self.description.publish(String(data=urdf.read_text()))
+
+    def update(self, world: Any) -> None:
+        """Publish the scene of ``world`` (a ``core.world.CaptureWorld``) when it is due."""
+        if self.scene is None or world.t < self.next_t - 1e-9:
+            return
+        self.next_t = world.t + self.period
+        base_pose, theta = world.q[:world.model.base_nq], world.theta
+        tgt = world.target
+        prims = self.scene.build(base_pose, theta, tgt.position, tgt.orientation,
+                                 trail=world.t >= world.t0 - 1e-9)
+        self.pub.publish(scene_to_msg(prims, world.t))
+
+
+class PlanScenePublisher:
+    """The planner's scene: the predicted capture pose (from ``/capture/prediction``, subscribed
+    here) and the planned tip path (``plan``), republished every second (wall) for late viewers."""
+
+    def __init__(self, node: Node, scenario: Scenario, planar: bool) -> None:
+        self.node = node
+        self.enabled = float(scenario["viz.scene_rate"]) > 0
+        self.scene = PlanScene(scenario, planar)
+        self.grasp: tuple[np.ndarray, np.ndarray] | None = None
+        self.path: np.ndarray | None = None
+        self.stamp = 0.0
+        if not self.enabled:
+            return
+        self.pub = _publisher(node, SCENE)
+        spec = TOPICS[CAPTURE_PREDICTION]
+        node.create_subscription(spec.msg_type, spec.name, self._on_prediction, spec.qos)
+        node.create_timer(1.0, self.publish, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _on_prediction(self, msg: Any) -> None:
+        od = odometry_from_msg(msg)
+        pos, quat = np.asarray(od.position, float), np.asarray(od.quaternion, float)
+        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(quat))) or \
+                abs(float(np.linalg.norm(quat)) - 1.0) > 1e-3:
+            return  # the planner reports bad predictions; nothing to draw
+        self.grasp = (pos, quat)
+        self.stamp = time_to_seconds(msg.header.stamp)
+        self.publish()
+
+    def plan(self, start: float, plan: Any) -> None:
+        """A published plan (``core.plan.Plan`` starting at ``start`` [s]): draw its tip path."""
+        self.path = np.asarray(plan.end_effector, float)
+        self.stamp = float(start)
+        self.publish()
+
+    def publish(self) -> None:
+        if not self.enabled or (self.grasp is None and self.path is None):
+            return
+        grasp = self.grasp or (None, None)
+        prims = self.scene.build(grasp[0], grasp[1], self.path)
+        if prims:
+            self.pub.publish(scene_to_msg(prims, self.stamp))
+
+
+__all__ = ["TruthScenePublisher", "PlanScenePublisher"]
