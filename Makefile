@@ -29,7 +29,7 @@ $(STAMP): requirements.txt requirements-dev.txt constraints.txt setup.py setup.c
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/capture-suite --config config/paper_table1.yaml --report
+	$(VENV)/bin/capture-suite --config config/paper_table1.yaml --report --animate
 
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q -p no:cacheprovider --timeout=600 --timeout-method=thread test/

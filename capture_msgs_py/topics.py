@@ -123,6 +123,6 @@ def topic_qos(topic: str) -> QoSProfile:
 __all__ = [
     "TARGET_MEASUREMENT", "TARGET_STATE", "CAPTURE_PREDICTION", "PLANNER_TRAJECTORY",
     "JOINT_STATES", "BASE_ODOM", "END_EFFECTOR_POSE", "BASE_REACTION_WRENCH", "TARGET_TRUTH",
-    "CLOCK", "DIAGNOSTICS", "SCENE", "ROBOT_DESCRIPTION", "TopicSpec", "TOPICS", "type_name", "message_class", "topic_type",
-    "topic_qos",
+    "CLOCK", "DIAGNOSTICS", "SCENE", "ROBOT_DESCRIPTION", "TopicSpec", "TOPICS", "type_name",
+    "message_class", "topic_type", "topic_qos",
 ]

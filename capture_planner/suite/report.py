@@ -8,6 +8,9 @@ fig9_tip_xy.png, fig10_reaction_torque.png; for a spatial run (the base turns ab
 z axis) also spatial_tip_projections.png (tip path in the x-y, x-z and y-z planes),
 spatial_base_attitude.png (rotation angle of R0(t0)^T R0(t) and its roll/pitch/yaw) and
 spatial_reaction_torque.png (the three components about the base COM).
+Torque limits come from the robot the bag recorded
+(its scenario record and ``/robot_description``); ``--animate`` also writes ``capture.mp4`` (``.gif``
+without ffmpeg, ``viz.animate``); ``--recover`` reads a bag cut short by a crash.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from capture_planner.bag import BagError, BagReader
+from capture_planner.bag import BagCorruptError, BagError, BagReader
 
 REPORT_TOPICS = ("/joint_states", "/base/odom", "/end_effector/pose", "/base/reaction_wrench",
                  "/planner/trajectory", "/capture/prediction", "/diagnostics", "/target/truth")
@@ -54,15 +57,16 @@ def _stamp(msg: Any) -> float:
     return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
 
 
-def read_run(bag: str | Path) -> RunData:
-    """Deserialize the suite's topics from a bag (raises BagError for a missing/corrupt bag)."""
+def read_run(bag: str | Path, recover: bool = False) -> RunData:
+    """Deserialize the suite's topics from a bag (raises BagError for a missing/corrupt bag);
+    ``recover``: read a bag cut short (up to its last complete chunk)."""
     from rclpy.serialization import deserialize_message
 
     from capture_msgs_py import diagnostics, odometry_from_msg, quaternion_to_yaw, trajectory_from_msg
     from capture_msgs_py.topics import message_class
 
-    reader = BagReader(bag)
-    if reader.truncated:
+    reader = BagReader(bag, recover=recover)
+    if reader.truncated and not recover:
         reader = BagReader(bag, recover=True)
     run = RunData(counts=dict(reader.message_counts))
     jt, jp, je, bt, bxy, byaw, bq, tt, txyz, wt, wtq = ([] for _ in range(11))
@@ -264,7 +268,8 @@ def save_figures(run: RunData, out_dir: Path, effort_limits: list[float] | None 
     if run.tip_xyz.size:
         sel = run.tip_t >= t0 - 1e-9
         ax.plot(run.tip_xyz[sel, 0], run.tip_xyz[sel, 1], label="end-effector path")
-        ax.plot(*run.tip_xyz[sel][0, :2], "go", label="start")
+        if sel.any():  # a bag cut short may end before the approach
+            ax.plot(*run.tip_xyz[sel][0, :2], "go", label="start")
     if run.prediction is not None:
         ax.plot(run.prediction.position[0], run.prediction.position[1], "r*", ms=12,
                 label="predicted grasp point")
@@ -291,10 +296,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default=None, help="folder for the PNG figures (default: next to the "
                    "bag, <bag stem>_figures/)")
     p.add_argument("--effort-limit", type=float, nargs="*", default=None,
-                   help="torque limits to draw [N m] (default: 3 N m, the paper's)")
+                   help="torque limits to draw [N m] (default: the recorded robot's, from the bag; "
+                   "3 N m, the paper's, for a bag without them)")
+    p.add_argument("--recover", action="store_true",
+                   help="read a bag cut short by a crash (up to its last complete chunk)")
+    p.add_argument("--animate", action="store_true",
+                   help="also write capture.mp4 (capture.gif without ffmpeg) into the folder")
     args = p.parse_args(argv)
     try:
-        run = read_run(args.bag)
+        run = read_run(args.bag, recover=args.recover)
+    except BagCorruptError as exc:
+        hint = "" if args.recover else " (capture-report --recover reads it up to its last " \
+            "complete chunk)"
+        print(f"capture-report: {exc}{hint}", file=sys.stderr)
+        return 2
     except BagError as exc:
         print(f"capture-report: {exc}", file=sys.stderr)
         return 2
@@ -304,10 +319,34 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {k:26s}: {v}")
     out = Path(args.out) if args.out else Path(args.bag).with_suffix("").parent / (
         Path(args.bag).stem + "_figures")
-    limits = args.effort_limit if args.effort_limit is not None else [3.0]
+    limits = args.effort_limit if args.effort_limit is not None else \
+        _recorded_effort_limits(args.bag, args.recover) or [3.0]
     for path in save_figures(run, out, limits):
         print(f"  saved {path}")
+    if args.animate:
+        from capture_planner.viz.animate import animate_bag
+
+        try:
+            print(f"  saved {animate_bag(args.bag, out / 'capture.mp4', recover=args.recover)}")
+        except (BagError, ValueError) as exc:
+            print(f"capture-report: no animation: {exc}", file=sys.stderr)
+            return 2
     return 0
+
+
+def _recorded_effort_limits(bag: str | Path, recover: bool) -> list[float] | None:
+    """The distinct joint torque limits [N m] of the robot the bag recorded, or None."""
+    from capture_planner.core.model import model_from_scenario
+    from capture_planner.viz.bagmodel import scenario_from_bag
+
+    try:
+        scenario = scenario_from_bag(BagReader(bag, recover=recover))
+        if scenario is None:
+            return None
+        effort = model_from_scenario(scenario).effort
+    except (BagError, ValueError):
+        return None
+    return sorted({float(e) for e in effort if np.isfinite(e)}) or None
 
 
 if __name__ == "__main__":

@@ -421,6 +421,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quiet", action="store_true", help="silence node output in --processes mode")
     p.add_argument("--report", action="store_true",
                    help="after the run, print the bag's metrics and save Fig. 5-10 next to it")
+    p.add_argument("--animate", action="store_true",
+                   help="with --report: also animate the run (capture.mp4, or .gif without ffmpeg)")
     p.add_argument("--live", action="store_true",
                    help="serve every topic over Foxglove WebSocket while the run lasts")
     p.add_argument("--port", type=int, default=8765, help="port of the live view (--live)")
@@ -441,7 +443,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.report and result.bag is not None and result.bag.exists():
         from capture_planner.suite import report
 
-        report.main([str(result.bag)])
+        report.main([str(result.bag)] + (["--animate"] if args.animate else []))
     return 0 if result.captured and not result.error else 1
 
 
