@@ -31,15 +31,20 @@ import numpy as np
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile
 
 from capture_msgs_py.frames import END_EFFECTOR, GRASP_POINT, TARGET, WORLD
-from capture_msgs_py.topics import BASE_ODOM, JOINT_STATES, TARGET_TRUTH, TOPICS
+from capture_msgs_py.topics import BASE_ODOM, JOINT_STATES, SCENE, TARGET_TRUTH, TOPICS
 from capture_planner.bag.schema import full_type_name, schema_text
+from capture_planner.viz.scene import PLAN_PREFIX
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
 FRAME_TRANSFORMS_TOPIC = "/live/frame_transforms"
+#: The planner's scene markers (namespaces ``plan/...``, ``viz.scene.PLAN_NAMESPACES``) are drawn
+#: once per plan: the live view keeps the last such message like a latched one.  Their namespace
+#: strings are in the CDR bytes; looking for the prefix avoids deserializing every scene message.
+_PLAN_NS_BYTES = PLAN_PREFIX.encode()
 
 
 def _live_qos(profile: QoSProfile) -> QoSProfile:
@@ -69,6 +74,11 @@ class LiveView(Node):
         self.channels: dict[str, Any] = {}
         self.logged: dict[str, int] = {}
         self._lock = threading.Lock()
+        # Latched (transient local) topics: the last message, sent again to each new subscriber
+        # (the URDF, the plan, the prediction reach a viewer that connects later).
+        self.latched: dict[str, tuple[bytes, int]] = {}
+        self._latched_topics = {t for t, spec in TOPICS.items()
+                                if spec.qos.durability == DurabilityPolicy.TRANSIENT_LOCAL}
         for topic in topics or list(TOPICS):
             spec = TOPICS[topic]
             type_name = full_type_name(spec.type_name)
@@ -81,7 +91,8 @@ class LiveView(Node):
                                      _live_qos(spec.qos), raw=True)
         self._frames = _FrameTracker(scenario, self._context) if scenario is not None else None
         self.server = foxglove.start_server(name="capture_planner", host=host, port=port,
-                                            context=self._context)
+                                            context=self._context,
+                                            server_listener=_Listener(self))
         self.host, self.port = host, int(self.server.port)
         self.get_logger().info(f"live view: ws://{self.host}:{self.port} ({len(self.channels)} "
                                "topics, Foxglove: Open connection)")
@@ -90,10 +101,17 @@ class LiveView(Node):
     def _make_callback(self, topic: str) -> Any:
         channel = self.channels[topic]
         frames_topic = topic in (JOINT_STATES, BASE_ODOM, TARGET_TRUTH)
+        latched = topic in self._latched_topics
+        scene = topic == SCENE
 
         def callback(data: bytes, info: Any) -> None:
             log_time = int(info.get("received_timestamp") or time.time_ns())
-            channel.log(bytes(data), log_time=log_time)
+            data = bytes(data)
+            if latched:
+                self.latched[topic] = (data, log_time)
+            elif scene and _PLAN_NS_BYTES in data:
+                self.latched[topic] = (data, log_time)
+            channel.log(data, log_time=log_time)
             self.logged[topic] += 1
             if frames_topic and self._frames is not None:
                 try:
@@ -115,6 +133,21 @@ class LiveView(Node):
     def destroy_node(self) -> None:
         self.close()
         super().destroy_node()
+
+
+class _Listener:
+    """Server events: a client subscribing to a latched topic gets its last message again."""
+
+    def __init__(self, view: LiveView) -> None:
+        self.view = view
+
+    def on_subscribe(self, client: Any, channel: Any) -> None:
+        last = self.view.latched.get(channel.topic)
+        if last is None:
+            return
+        # After the subscription is in place (the callback runs while the server adds it).
+        threading.Timer(0.05, self.view.channels[channel.topic].log, args=(last[0],),
+                        kwargs={"log_time": last[1]}).start()
 
 
 class _FrameTracker:

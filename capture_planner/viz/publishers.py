@@ -8,7 +8,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from std_msgs.msg import String
 
@@ -53,7 +52,8 @@ class TruthScenePublisher:
 
 class PlanScenePublisher:
     """The planner's scene: the predicted capture pose (from ``/capture/prediction``, subscribed
-    here) and the planned tip path (``plan``), republished every second (wall) for late viewers."""
+    here) and the planned tip path (``plan``), published when either changes (the live view
+    keeps the last one for viewers that connect later)."""
 
     def __init__(self, node: Node, scenario: Scenario, planar: bool) -> None:
         self.node = node
@@ -67,7 +67,6 @@ class PlanScenePublisher:
         self.pub = _publisher(node, SCENE)
         spec = TOPICS[CAPTURE_PREDICTION]
         node.create_subscription(spec.msg_type, spec.name, self._on_prediction, spec.qos)
-        node.create_timer(1.0, self.publish, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def _on_prediction(self, msg: Any) -> None:
         od = odometry_from_msg(msg)

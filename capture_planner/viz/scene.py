@@ -41,6 +41,8 @@ class Shape(IntEnum):
 
 
 # Namespaces (stable: a viewer replaces a primitive with the same namespace and id).
+TRUTH_PREFIX = "truth/"  # drawn by the simulator
+PLAN_PREFIX = "plan/"  # drawn by the planner
 NS_BASE = "truth/base"
 NS_LINKS = "truth/arm_links"
 NS_SKELETON = "truth/arm"
@@ -303,6 +305,7 @@ class PlanScene:
 
 __all__ = ["Shape", "Primitive", "RobotKinematics", "TruthScene", "PlanScene", "TipTrail",
            "target_primitives", "quaternion_between", "segment_cylinder", "TRUTH_NAMESPACES",
-           "PLAN_NAMESPACES", "NS_BASE", "NS_LINKS", "NS_SKELETON", "NS_JOINTS", "NS_END_EFFECTOR",
+           "PLAN_NAMESPACES", "TRUTH_PREFIX", "PLAN_PREFIX", "NS_BASE", "NS_LINKS", "NS_SKELETON",
+           "NS_JOINTS", "NS_END_EFFECTOR",
            "NS_TARGET", "NS_GRASP_POINT", "NS_GRASP_AXIS", "NS_TIP_TRAIL", "NS_PREDICTED_TARGET",
            "NS_PREDICTED_GRASP", "NS_PREDICTED_AXIS", "NS_PLANNED_PATH"]
