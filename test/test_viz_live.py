@@ -1,0 +1,289 @@
+"""The live view and the self-describing bag of one closed-loop run (``capture-suite --live``).
+
+A Foxglove WebSocket client (the ``websockets`` package, subprotocol ``foxglove.sdk.v1``) connects
+while the suite runs: it receives the advertisement of every suite topic with the ros2msg
+definitions, subscribes, and decodes the CDR payloads with the ROS message types; the server
+listens on 127.0.0.1 only (the process's listening sockets).  Then the run's bag: the scene
+markers agree with Pinocchio's forward kinematics of the recorded joint states and base pose and
+with the target truth at the same stamps (1 mm), the bag carries its URDF and scenario, opens in
+``rosbags``, and animates into one frame per sampled instant, frames that differ."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import socket
+import struct
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from capture_planner.bag import BagReader
+from capture_planner.bag.schema import full_type_name, schema_text
+from capture_planner.core.config import load_scenario
+from capture_planner.suite.run import SuiteResult, run_suite
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIG = REPO / "config" / "paper_table1.yaml"
+SUBPROTOCOL = "foxglove.sdk.v1"
+WANTED = ("/joint_states", "/visualization/scene", "/robot_description", "/clock",
+          "/target/truth", "/diagnostics")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _listening(port: int) -> list[str]:
+    """Local addresses of this process's TCP sockets listening on ``port``."""
+    import psutil
+
+    return [c.laddr.ip for c in psutil.Process().net_connections(kind="tcp")
+            if c.status == psutil.CONN_LISTEN and c.laddr.port == port]
+
+
+async def _client(port: int, deadline: float) -> dict[str, Any]:
+    import websockets
+
+    out: dict[str, Any] = {"channels": {}, "messages": {}, "listening": None}
+    while True:  # the server starts with the suite
+        try:
+            ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL],
+                                          max_size=None)
+            break
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            await asyncio.sleep(0.2)
+    out["listening"] = _listening(port)
+    out["subprotocol"] = ws.subprotocol
+    subscribed: dict[int, str] = {}
+    async with ws:
+        while time.monotonic() < deadline:
+            try:
+                frame = await asyncio.wait_for(ws.recv(), timeout=1.0)
+            except asyncio.TimeoutError:
+                continue
+            if isinstance(frame, str):
+                op = json.loads(frame)
+                if op.get("op") == "advertise":
+                    new = []
+                    for ch in op["channels"]:
+                        out["channels"][ch["topic"]] = ch
+                        new.append({"id": len(subscribed) + len(new) + 1, "channelId": ch["id"]})
+                    for sub in new:
+                        subscribed[sub["id"]] = next(t for t, c in out["channels"].items()
+                                                     if c["id"] == sub["channelId"])
+                    await ws.send(json.dumps({"op": "subscribe", "subscriptions": new}))
+                continue
+            if frame[0] != 0x01:
+                continue
+            sub_id, log_time = struct.unpack_from("<IQ", frame, 1)
+            topic = subscribed[sub_id]
+            out["messages"].setdefault(topic, []).append((log_time, bytes(frame[13:])))
+            if all(len(out["messages"].get(t, ())) >= 3 or (t == "/robot_description" and
+                                                            out["messages"].get(t))
+                   for t in WANTED):
+                break
+    return out
+
+
+@pytest.fixture(scope="module")
+def live_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[SuiteResult, dict[str, Any]]:
+    bag = tmp_path_factory.mktemp("live") / "paper.mcap"
+    port = _free_port()
+    box: dict[str, SuiteResult] = {}
+    thread = threading.Thread(target=lambda: box.setdefault("r", run_suite(
+        CONFIG, bag, domain_id=93, timeout=240.0, quiet=True, live=True, live_port=port)))
+    thread.start()
+    try:
+        seen = asyncio.run(_client(port, time.monotonic() + 120.0))
+    finally:
+        thread.join(300.0)
+    result = box["r"]
+    assert result.error is None, result.error
+    seen["port_after_run"] = _listening(port)
+    return result, seen
+
+
+def test_live_view_advertises_every_suite_topic_with_full_definitions(live_run) -> None:
+    from capture_msgs_py.topics import TOPICS
+
+    _, seen = live_run
+    assert seen["subprotocol"] == SUBPROTOCOL
+    channels = seen["channels"]
+    assert set(TOPICS) <= set(channels)
+    for topic, spec in TOPICS.items():
+        ch = channels[topic]
+        assert ch["encoding"] == "cdr" and ch["schemaEncoding"] == "ros2msg"
+        assert ch["schemaName"] == full_type_name(spec.type_name)
+        assert ch["schema"] == schema_text(ch["schemaName"])  # the bag's definitions
+
+
+def test_live_messages_decode_with_the_ros_definitions(live_run) -> None:
+    from rclpy.serialization import deserialize_message
+
+    from capture_msgs_py.topics import TOPICS
+
+    _, seen = live_run
+    for topic in WANTED:
+        payloads = seen["messages"].get(topic, [])
+        assert payloads, f"no message on {topic}"
+        for _, data in payloads:
+            msg = deserialize_message(data, TOPICS[topic].msg_type)
+            if topic == "/robot_description":  # latched: sent to a viewer that joins later
+                urdf = load_scenario(CONFIG).resolve_path("../urdf/paper_planar_arm.urdf")
+                assert msg.data == urdf.read_text()
+            elif topic == "/visualization/scene":
+                assert msg.markers and all(m.header.frame_id == "world" for m in msg.markers)
+            elif topic == "/joint_states":
+                assert list(msg.name) == ["joint1", "joint2"] and len(msg.position) == 2
+
+
+def test_live_server_listens_on_loopback_only_and_stops(live_run) -> None:
+    _, seen = live_run
+    assert seen["listening"], "the live server was not listening while the client was connected"
+    assert set(seen["listening"]) == {"127.0.0.1"}
+    assert seen["port_after_run"] == []  # stopped with the suite
+
+
+def _stamp(msg) -> int:
+    return int(msg.header.stamp.sec) * 10**9 + int(msg.header.stamp.nanosec)
+
+
+def test_scene_agrees_with_forward_kinematics_and_target_truth(live_run) -> None:
+    """Every simulator scene in the bag against Pinocchio FK of the joint states and base odometry
+    with the same stamp, and the target truth with the same stamp: within 1 mm."""
+    from rclpy.serialization import deserialize_message
+
+    from capture_msgs_py import odometry_from_msg, quaternion_to_yaw
+    from capture_msgs_py.scene import markers_by_key, marker_points, marker_position
+    from capture_msgs_py.topics import message_class
+
+    result, _ = live_run
+    s = load_scenario(CONFIG)
+    urdf = s.resolve_path(s["scenario.urdf"])
+    pm = pin.buildModelFromUrdf(str(urdf), pin.JointModelPlanar())
+    data = pm.createData()
+    a = np.asarray(s["target.grasp_point"])
+    joints, base, truth, scenes = {}, {}, {}, []
+    for m in BagReader(result.bag).messages(topics=["/joint_states", "/base/odom",
+                                                    "/target/truth", "/visualization/scene"]):
+        msg = deserialize_message(m.data, message_class(m.type))
+        if m.topic == "/joint_states":
+            joints[_stamp(msg)] = np.array(msg.position)
+        elif m.topic == "/base/odom":
+            base[_stamp(msg)] = msg
+        elif m.topic == "/target/truth":
+            truth[_stamp(msg)] = msg
+        elif any(mk.ns.startswith("truth/") for mk in msg.markers):
+            scenes.append(msg)
+    assert len(scenes) > 100
+    checked = 0
+    for sc in scenes:
+        mk = markers_by_key(sc)
+        st = _stamp(sc.markers[0])
+        assert all(_stamp(x) == st for x in sc.markers)
+        od = odometry_from_msg(base[st])
+        yaw = quaternion_to_yaw(od.quaternion)
+        q = np.r_[od.position[0], od.position[1], np.cos(yaw), np.sin(yaw), joints[st]]
+        pin.framesForwardKinematics(pm, data, q)
+        pos = {name: np.array(data.oMf[pm.getFrameId(name)].translation)
+               for name in ("link1", "link2", "end_effector")}
+        skeleton = marker_points(mk[("truth/arm", 0)])
+        expected = np.array([pos["link1"], pos["link2"], pos["link2"], pos["end_effector"]])
+        assert np.abs(skeleton - expected).max() < 1e-3
+        assert np.linalg.norm(marker_position(mk[("truth/end_effector", 0)])
+                              - pos["end_effector"]) < 1e-3
+        tr = odometry_from_msg(truth[st])
+        assert np.linalg.norm(marker_position(mk[("truth/target", 0)]) - tr.position) < 1e-3
+        R = pin.Quaternion(tr.quaternion[3], *tr.quaternion[:3]).toRotationMatrix()
+        assert np.linalg.norm(marker_position(mk[("truth/grasp_point", 0)])
+                              - (tr.position + R @ a)) < 1e-3
+        checked += 1
+    assert checked == len(scenes)
+
+
+def test_bag_is_self_describing_and_opens_in_rosbags(live_run) -> None:
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    from capture_planner.viz.bagmodel import SCENARIO_METADATA, scenario_from_bag
+
+    result, _ = live_run
+    reader = BagReader(result.bag)
+    record = reader.metadata()[SCENARIO_METADATA]
+    assert record["file_content"] == CONFIG.read_text()
+    assert record["name"] == "paper_table1"
+    assert reader.message_counts["/robot_description"] == 1
+    scenario = scenario_from_bag(reader)
+    assert scenario is not None
+    # geometry from the bag: the URDF it recorded, the scenario's values
+    assert Path(scenario["scenario.urdf"]).read_text() == \
+        load_scenario(CONFIG).resolve_path("../urdf/paper_planar_arm.urdf").read_text()
+    assert scenario.values == {**load_scenario(CONFIG).values, "scenario.urdf":
+                               scenario["scenario.urdf"]}
+    n = 0
+    with AnyReader([result.bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as rb:
+        conns = [c for c in rb.connections if c.topic == "/visualization/scene"]
+        assert conns and conns[0].msgtype == "visualization_msgs/msg/MarkerArray"
+        for conn, _t, raw in rb.messages(connections=conns):
+            msg = rb.deserialize(raw, conn.msgtype)
+            assert msg.markers[0].header.frame_id == "world"
+            n += 1
+    assert n == reader.message_counts["/visualization/scene"]
+
+
+def test_animation_has_one_frame_per_sampled_instant_and_frames_differ(live_run, tmp_path) -> None:
+    from PIL import Image, ImageChops
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+
+    from capture_planner.viz.animate import load_animation, render
+
+    result, _ = live_run
+    lead = 0.5
+    anim = load_animation(result.bag, lead=lead)
+    # the sampled instants, counted independently: joint-state stamps from t0 - lead on
+    t0 = load_scenario(CONFIG)["sim.observation_time"]
+    stamps = sorted({_stamp(deserialize_message(m.data, JointState))
+                     for m in BagReader(result.bag).messages(topics=["/joint_states"])})
+    instants = [st for st in stamps if st * 1e-9 >= anim.t0 - lead - 1e-9]
+    assert anim.t0 >= t0 and len(anim.frames) == len(instants)
+    assert [round(f.t * 1e9) for f in anim.frames] == instants
+    out = render(anim, tmp_path / "capture.mp4", fps=20, dpi=40)
+    assert out.exists() and out.stat().st_size > 0
+    if out.suffix == ".gif":
+        im = Image.open(out)
+        assert im.n_frames == len(instants)
+        frames = []
+        for k in range(im.n_frames):
+            im.seek(k)
+            frames.append(im.convert("RGB").copy())
+        differ = [ImageChops.difference(frames[k], frames[k + 1]).getbbox() is not None
+                  for k in range(len(frames) - 1)]
+        assert all(differ)  # the clock moves every frame
+        # the scene moves too: the arm, target and trail region differ from first to last
+        assert ImageChops.difference(frames[0], frames[-1]).getbbox() is not None
+
+
+def test_report_recovers_a_bag_cut_short_and_takes_limits_from_it(live_run, tmp_path,
+                                                                  capsys) -> None:
+    from capture_planner.suite import report
+
+    result, _ = live_run
+    data = result.bag.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    assert report.main([str(cut), "--out", str(tmp_path / "a")]) == 2
+    assert "--recover" in capsys.readouterr().err
+    assert report.main([str(cut), "--recover", "--out", str(tmp_path / "b")]) == 0
+    assert (tmp_path / "b" / "fig6_torques.png").exists()
+    assert report._recorded_effort_limits(cut, True) == [3.0]
