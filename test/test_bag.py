@@ -10,12 +10,15 @@ import sys
 import textwrap
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 from mcap.reader import NonSeekingReader, make_reader
 from rclpy.serialization import deserialize_message
+from std_msgs.msg import String
 
 import capture_msgs_py as cm
+from capture_msgs_py.scene import scene_to_msg
 from capture_planner.bag import (
     BagCorruptError,
     BagError,
@@ -27,6 +30,7 @@ from capture_planner.bag import (
     type_hash,
 )
 from capture_planner.bag.schema import SEPARATOR, share_dirs
+from capture_planner.viz.scene import Primitive, Shape
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -99,6 +103,10 @@ def _sample_messages() -> dict[str, list]:
         out.setdefault(cm.CLOCK, []).append(cm.clock_to_msg(t))
         out.setdefault(cm.DIAGNOSTICS, []).append(cm.diagnostics.make_array(
             t, [cm.diagnostics.make_status("x", cm.diagnostics.OK, "fine", {"i": i})]))
+        out.setdefault(cm.SCENE, []).append(scene_to_msg(
+            [Primitive("truth/tip_trail", 0, Shape.LINE_STRIP, points=np.eye(3) * i),
+             Primitive("truth/target", 0, Shape.CUBE, position=np.array([1.0, i, 0.0]))], t))
+        out.setdefault(cm.ROBOT_DESCRIPTION, []).append(String(data=f"<robot name='r{i}'/>"))
     return out
 
 

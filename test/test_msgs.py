@@ -28,6 +28,8 @@ def test_registry_contract() -> None:
         "/target/truth": "nav_msgs/msg/Odometry",
         "/clock": "rosgraph_msgs/msg/Clock",
         "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+        "/visualization/scene": "visualization_msgs/msg/MarkerArray",
+        "/robot_description": "std_msgs/msg/String",
     }
     assert {k: v.type_name for k, v in cm.TOPICS.items()} == expected
     assert cm.topic_type(cm.TARGET_STATE) is Odometry

@@ -69,7 +69,7 @@ async def _client(port: int, deadline: float) -> dict[str, Any]:
         while time.monotonic() < deadline:
             try:
                 frame = await asyncio.wait_for(ws.recv(), timeout=1.0)
-            except asyncio.TimeoutError:
+            except TimeoutError:
                 continue
             if isinstance(frame, str):
                 op = json.loads(frame)
@@ -164,7 +164,7 @@ def test_scene_agrees_with_forward_kinematics_and_target_truth(live_run) -> None
     from rclpy.serialization import deserialize_message
 
     from capture_msgs_py import odometry_from_msg, quaternion_to_yaw
-    from capture_msgs_py.scene import markers_by_key, marker_points, marker_position
+    from capture_msgs_py.scene import marker_points, marker_position, markers_by_key
     from capture_msgs_py.topics import message_class
 
     result, _ = live_run

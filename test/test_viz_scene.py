@@ -156,7 +156,7 @@ def test_marker_array_conversion_keeps_frame_namespaces_ids_and_geometry() -> No
     from visualization_msgs.msg import Marker, MarkerArray
 
     from capture_msgs_py import serialize_exact
-    from capture_msgs_py.scene import markers_by_key, marker_points, marker_position, scene_to_msg
+    from capture_msgs_py.scene import marker_points, marker_position, markers_by_key, scene_to_msg
 
     s = load_scenario(SYSTEMS["spatial"])
     d = dynamics_from_scenario(s)
