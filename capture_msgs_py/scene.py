@@ -17,10 +17,28 @@ from visualization_msgs.msg import Marker, MarkerArray
 from capture_msgs_py.convert import to_time_msg
 from capture_msgs_py.frames import WORLD
 
+# Points of the tip trail repeat from one scene to the next: reuse their (never modified) Point
+# messages instead of building hundreds per scene (a Point costs ~8 us to construct in Python).
+_POINTS: dict[tuple[float, float, float], Point] = {}
+_POINTS_MAX = 20000
+
+
+def _point(xyz: tuple[float, float, float]) -> Point:
+    pt = _POINTS.get(xyz)
+    if pt is None:
+        if len(_POINTS) >= _POINTS_MAX:
+            _POINTS.clear()
+        pt = _POINTS[xyz] = Point(x=xyz[0], y=xyz[1], z=xyz[2], check_fields=False)
+    return pt
+
 
 def primitive_to_marker(p: Any, stamp: float, frame_id: str = WORLD) -> Marker:
-    """One primitive (``viz.scene.Primitive``) as a Marker stamped ``stamp`` [s]."""
-    m = Marker()
+    """One primitive (``viz.scene.Primitive``) as a Marker stamped ``stamp`` [s].
+
+    The fields are floats from numpy arrays, so the generated classes' per-field type checks are
+    skipped (``check_fields=False``): they cost more than the rest of the scene (a 500-point
+    trail: 500 checked Point constructions per message; its points are reused, ``_point``)."""
+    m = Marker(check_fields=False)
     m.header.stamp = to_time_msg(stamp)
     m.header.frame_id = frame_id
     m.ns = p.ns
@@ -36,8 +54,7 @@ def primitive_to_marker(p: Any, stamp: float, frame_id: str = WORLD) -> Marker:
     m.color = ColorRGBA(r=float(p.color[0]), g=float(p.color[1]), b=float(p.color[2]),
                         a=float(p.color[3]))
     if p.points is not None:
-        m.points = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in
-                    np.asarray(p.points, float)]
+        m.points = [_point(xyz) for xyz in map(tuple, np.asarray(p.points, float).tolist())]
     return m
 
 

@@ -356,9 +356,9 @@ SCHEMA: tuple[Param, ...] = (
     Param("time.max_trajectory_lead", "double", 10.0, "Reject a trajectory starting more than "
           "this after the receiving node's clock [s, sim time].", check=_positive),
     # --- visualisation (the /visualization/scene topic, the animation) ---------------------
-    Param("viz.scene_rate", "double", 10.0, "Publish /visualization/scene at most this often [Hz, "
-          "sim time]; 0 disables the scene.", check=_non_negative),
-    Param("viz.trail_length", "int", 2000, "Points kept in the end-effector trail.",
+    Param("viz.scene_rate", "double", 5.0, "Publish /visualization/scene at most this often [Hz, "
+          "sim time; at the states' instants]; 0 disables the scene.", check=_non_negative),
+    Param("viz.trail_length", "int", 500, "Points kept in the end-effector trail (5 mm apart).",
           check=_positive),
     Param("viz.base_half_size", "double_array", [0.0, 0.0, 0.0], "Half extents [x, y, z] of the "
           "base box drawn [m]; zeros: a cube reaching the arm's first joint.", length=3,

@@ -41,6 +41,9 @@ from capture_planner.viz.scene import PLAN_PREFIX
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
 FRAME_TRANSFORMS_TOPIC = "/live/frame_transforms"
+#: Frame transforms are sent at most this often [Hz, wall clock]: enough for a viewer, and they
+#: cost a deserialization and forward kinematics each.
+FRAME_RATE_HZ = 10.0
 #: The planner's scene markers (namespaces ``plan/...``, ``viz.scene.PLAN_NAMESPACES``) are drawn
 #: once per plan: the live view keeps the last such message like a latched one.  Their namespace
 #: strings are in the CDR bytes; looking for the prefix avoids deserializing every scene message.
@@ -135,7 +138,13 @@ class LiveView(Node):
         super().destroy_node()
 
 
-class _Listener:
+def _listener_base() -> type:
+    import foxglove
+
+    return foxglove.ServerListener
+
+
+class _Listener(_listener_base()):  # type: ignore[misc]
     """Server events: a client subscribing to a latched topic gets its last message again."""
 
     def __init__(self, view: LiveView) -> None:
@@ -167,9 +176,16 @@ class _FrameTracker:
         self.grasp_point = TargetProperties.from_scenario(scenario).grasp_point
         self.channel = FrameTransformsChannel(FRAME_TRANSFORMS_TOPIC, context=context)
         self.base_pose: np.ndarray | None = None
+        self._next: dict[str, float] = {}
 
     def on_message(self, topic: str, data: bytes, log_time: int) -> None:
         from rclpy.serialization import deserialize_message
+
+        if topic != BASE_ODOM:  # the base pose is kept at its full rate (cheap), the rest throttled
+            now = time.monotonic()
+            if now < self._next.get(topic, 0.0):
+                return
+            self._next[topic] = now + 1.0 / FRAME_RATE_HZ
 
         from capture_msgs_py import joint_state_from_msg, odometry_from_msg, quaternion_to_yaw
         from capture_planner.core.target import quat_to_rot, rot_to_quat

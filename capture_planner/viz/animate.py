@@ -136,7 +136,10 @@ def _planned_tip_path(reader: BagReader) -> np.ndarray | None:
     if SCENE_TOPIC not in reader.topics:
         return None
     path = None
+    wanted = NS_PLANNED_PATH.encode()
     for m in reader.messages(topics=[SCENE_TOPIC]):
+        if wanted not in m.data:  # the simulator's scenes (the namespace is in the CDR bytes)
+            continue
         msg = deserialize_message(m.data, MarkerArray)
         for marker in msg.markers:
             if marker.ns == NS_PLANNED_PATH:
@@ -193,15 +196,15 @@ def render(anim: Animation, out: Path, fps: float = 10.0, dpi: int = 80) -> Path
     from matplotlib import animation
 
     out = Path(out)
+    writer: Any = None
     if animation.writers.is_available("ffmpeg") and out.suffix == ".mp4":
-        writer: Any = animation.FFMpegWriter(fps=fps)
+        writer = animation.FFMpegWriter(fps=fps)
     else:
         out = out.with_suffix(".gif")
-        writer = animation.PillowWriter(fps=fps)
     out.parent.mkdir(parents=True, exist_ok=True)
     lo, hi = _bounds(anim)
     frames = anim.frames
-    fig = plt.figure(figsize=(6.4, 5.6))
+    fig = plt.figure(figsize=(6.4, 5.6), dpi=dpi)
     if anim.planar:
         ax = fig.add_subplot(1, 1, 1)
         ax.set(xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]), xlabel="x [m]", ylabel="y [m]")
@@ -275,12 +278,41 @@ def render(anim: Animation, out: Path, fps: float = 10.0, dpi: int = 80) -> Path
         rel = f"t - t0 = {f.t - anim.t0:+7.2f} s" if anim.t0 is not None else ""
         clock.set_text(f"sim time {f.t:7.2f} s   {rel}")
 
-    with writer.saving(fig, str(out), dpi=dpi):
-        for k in range(len(frames)):
-            draw(k)
-            writer.grab_frame()
+    moving = [base_l, arm_l, target_l, trail_l, tip_l, grasp_l, axis_l, clock]
+    if writer is not None:
+        with writer.saving(fig, str(out), dpi=dpi):
+            for k in range(len(frames)):
+                draw(k)
+                writer.grab_frame()
+    else:
+        _save_gif_blitted(fig, ax, moving, draw, len(frames), out, fps)
     plt.close(fig)
     return out
+
+
+def _save_gif_blitted(fig: Any, ax: Any, moving: list[Any], draw: Any, n: int, out: Path,
+                      fps: float) -> None:
+    """The GIF, drawing only the moving artists over the static background each frame (blitting),
+    frames assembled by Pillow.  Hand-written because matplotlib's PillowWriter redraws the whole
+    figure (axes, grid, legend) for every frame: about 10x slower here."""
+    from PIL import Image
+
+    for artist in moving:
+        artist.set_animated(True)
+    fig.canvas.draw()
+    background = fig.canvas.copy_from_bbox(fig.bbox)
+    images = []
+    for k in range(n):
+        draw(k)
+        fig.canvas.restore_region(background)
+        for artist in moving[:-1]:
+            ax.draw_artist(artist)
+        fig.draw_artist(moving[-1])
+        fig.canvas.blit(fig.bbox)
+        rgba = np.asarray(fig.canvas.buffer_rgba())
+        images.append(Image.fromarray(rgba[..., :3].copy()))
+    images[0].save(out, save_all=True, append_images=images[1:], duration=round(1000 / fps),
+                   loop=0)
 
 
 def animate_bag(bag: str | Path, out: str | Path | None = None, scenario: Scenario | None = None,

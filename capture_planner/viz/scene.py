@@ -192,15 +192,19 @@ def base_half_extents(scenario: Scenario, model_first_joint: np.ndarray) -> np.n
     return np.full(3, half)
 
 
+TRAIL_SPACING = 5e-3  # m, least distance between trail points
+
+
 class TipTrail:
-    """The end-effector trail: the last ``length`` tip positions, 1 mm apart at least."""
+    """The end-effector trail: the last ``length`` tip positions, ``TRAIL_SPACING`` apart at
+    least (the whole trail is sent with every scene: keep it short)."""
 
     def __init__(self, length: int) -> None:
         self.points: deque[np.ndarray] = deque(maxlen=max(2, int(length)))
 
     def add(self, point: np.ndarray) -> None:
         p = np.asarray(point, float)
-        if not self.points or float(np.linalg.norm(p - self.points[-1])) >= 1e-3:
+        if not self.points or float(np.linalg.norm(p - self.points[-1])) >= TRAIL_SPACING:
             self.points.append(p.copy())
 
     def primitive(self) -> Primitive | None:

@@ -1,0 +1,165 @@
+"""Visualisation benchmark (run by hand; prints medians and ratios to the goals, no assertions).
+
+    .venv/bin/python bench/bench_viz.py [--config config/paper_table1.yaml] [--repeats 2]
+
+(a) What the scene and the live view cost the closed loop: the suite's real-time factor (sim
+    seconds per wall second over the run's /clock in the bag: message stamps against the
+    recorder's receive times) in three variants, alternating: ``viz.scene_rate`` 0 and no live
+    view (baseline), the scene alone, the scene with ``--live`` and a WebSocket client subscribed
+    to every channel (what Foxglove does).  The simulator is unpaced (``sim.real_time_factor``
+    1000; ``sim.max_duty`` as configured), so the factor is what the machine allows.
+    Goal: each variant within 10 % of the baseline.
+(b) The animation of the paper run (``capture-report --animate``: read the bag, build the
+    frames, write the GIF/MP4), timed on the bag of a paced (configured 5x) run.  Goal <= 30 s.
+
+The machine is shared: figures scatter, compare medians.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import socket
+import statistics
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.pop("ROS_LOCALHOST_ONLY", None)
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+from capture_planner.bag import BagReader
+from capture_planner.suite.run import run_suite
+
+RTF_COST_GOAL = 0.10
+ANIMATION_GOAL_S = 30.0
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def achieved_rtf(bag: Path) -> float:
+    """Sim seconds per wall second over the bag's /clock (stamp vs receive time)."""
+    from rclpy.serialization import deserialize_message
+    from rosgraph_msgs.msg import Clock
+
+    sim, wall = [], []
+    for m in BagReader(bag).messages(topics=["/clock"]):
+        c = deserialize_message(m.data, Clock).clock
+        sim.append(c.sec + c.nanosec * 1e-9)
+        wall.append(m.log_time_ns * 1e-9)
+    return (sim[-1] - sim[0]) / (wall[-1] - wall[0])
+
+
+class _Client:
+    """A Foxglove WebSocket client on its own thread, subscribed to every advertised channel."""
+
+    def __init__(self, port: int) -> None:
+        self.port, self.received, self.stop = port, 0, threading.Event()
+        self.thread = threading.Thread(target=lambda: asyncio.run(self._run()), daemon=True)
+        self.thread.start()
+
+    async def _run(self) -> None:
+        import websockets
+
+        while not self.stop.is_set():
+            try:
+                ws = await websockets.connect(f"ws://127.0.0.1:{self.port}",
+                                              subprotocols=["foxglove.sdk.v1"], max_size=None)
+                break
+            except OSError:
+                await asyncio.sleep(0.2)
+        else:
+            return
+        async with ws:
+            next_id = 1
+            while not self.stop.is_set():
+                try:
+                    frame = await asyncio.wait_for(ws.recv(), timeout=0.5)
+                except TimeoutError:
+                    continue
+                except websockets.ConnectionClosed:
+                    return
+                if isinstance(frame, str):
+                    op = json.loads(frame)
+                    if op.get("op") == "advertise":
+                        subs = []
+                        for ch in op["channels"]:
+                            subs.append({"id": next_id, "channelId": ch["id"]})
+                            next_id += 1
+                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                else:
+                    self.received += 1
+
+
+def one_run(config: str, folder: Path, variant: str, domain: int, paced: bool) -> tuple[float, Path,
+                                                                                        int]:
+    bag = folder / f"{variant}-{time.monotonic_ns()}.mcap"
+    extra = [] if paced else ["-p", "sim.real_time_factor:=1000.0"]
+    if variant == "baseline":
+        extra += ["-p", "viz.scene_rate:=0.0"]
+    live = variant == "scene+live"
+    port = _free_port()
+    client = _Client(port) if live else None
+    result = run_suite(config, bag, domain_id=domain, timeout=240.0, quiet=True,
+                       extra_ros_args=extra, live=live, live_port=port)
+    received = 0
+    if client is not None:
+        client.stop.set()
+        client.thread.join(5.0)
+        received = client.received
+    if result.error:
+        print(f"  ({variant}: {result.error})")
+    return achieved_rtf(bag), bag, received
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--config", default="config/paper_table1.yaml")
+    p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--domain", type=int, default=187)
+    args = p.parse_args()
+    variants = ("baseline", "scene", "scene+live")
+    rtf: dict[str, list[float]] = {v: [] for v in variants}
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        print(f"(a) suite real-time factor, unpaced simulator, {args.repeats} run(s) per variant "
+              "(alternating)")
+        for r in range(args.repeats):
+            for v in variants:
+                f, _, received = one_run(args.config, folder, v, args.domain, paced=False)
+                rtf[v].append(f)
+                extra = f", client received {received} messages" if v == "scene+live" else ""
+                print(f"  run {r + 1} {v:11s}: {f:6.2f}x{extra}")
+        base = statistics.median(rtf["baseline"])
+        for v in variants:
+            med = statistics.median(rtf[v])
+            cost = 1.0 - med / base
+            print(f"  {v:11s}: median {med:6.2f}x, cost vs baseline {cost * 100:+5.1f} % "
+                  f"(goal <= {RTF_COST_GOAL * 100:.0f} %: ratio {cost / RTF_COST_GOAL:+.2f})")
+        print("(b) animation of the paper run (paced, configured factor)")
+        _, bag, _ = one_run(args.config, folder, "scene", args.domain, paced=True)
+        from capture_planner.viz.animate import animate_bag, load_animation
+
+        times = []
+        for _ in range(2):
+            t = time.perf_counter()
+            out = animate_bag(bag, folder / "capture.mp4")
+            times.append(time.perf_counter() - t)
+        n = len(load_animation(bag).frames)
+        med = statistics.median(times)
+        print(f"  {n} frames -> {out.suffix}: median {med:.1f} s (goal <= {ANIMATION_GOAL_S:.0f} s: "
+              f"ratio {med / ANIMATION_GOAL_S:.2f})")
+
+
+if __name__ == "__main__":
+    main()
