@@ -9,6 +9,9 @@
     to every channel (what Foxglove does).  The simulator is unpaced (``sim.real_time_factor``
     1000; ``sim.max_duty`` as configured), so the factor is what the machine allows.
     Goal: each variant within 10 % of the baseline.
+(a') The scene's share of the simulator thread's work, in thread CPU time (robust to the load
+    of other processes): one publishing tick (0.1 s sim of stepping plus its state messages built
+    and serialized) against one scene (built, converted, serialized), during the approach.
 (b) The animation of the paper run (``capture-report --animate``: read the bag, build the
     frames, write the GIF/MP4), timed on the bag of a paced (configured 5x) run.  Goal <= 30 s.
 
@@ -35,6 +38,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 from capture_planner.bag import BagReader
+from capture_planner.core.config import load_scenario
 from capture_planner.suite.run import run_suite
 
 RTF_COST_GOAL = 0.10
@@ -122,6 +126,67 @@ def one_run(config: str, folder: Path, variant: str, domain: int, paced: bool) -
     return achieved_rtf(bag), bag, received
 
 
+def scene_share_of_a_tick(config: str, ticks: int = 400) -> tuple[float, float]:
+    """CPU time [ms, thread time] of one simulator publishing tick (0.1 s sim: the world's steps and
+    its seven state messages built and serialized) and of one scene (built, converted, serialized;
+    sent every ``10 / viz.scene_rate`` ticks), tracking the paper plan in the approach."""
+    import numpy as np
+    from rclpy.serialization import serialize_message
+
+    from capture_msgs_py import (
+        clock_to_msg,
+        joint_state_to_msg,
+        odometry_to_msg,
+        pose_stamped_to_msg,
+        wrench_stamped_to_msg,
+    )
+    from capture_msgs_py.scene import scene_to_msg
+    from capture_planner.core.config import load_scenario
+    from capture_planner.core.planning import CapturePlanner, PlanRequest
+    from capture_planner.core.target import rot_to_quat
+    from capture_planner.core.world import CaptureWorld, JointTrajectoryCommand
+    from capture_planner.viz.scene import TruthScene
+
+    s = load_scenario(config).with_overrides(**{"sim.observation_time": 0.0})
+    world = CaptureWorld(s)
+    planner = CapturePlanner(s)
+    plan = planner.plan(PlanRequest(theta0=world.theta, grasp_position=np.array([2.22, 1.0, 0.0]),
+                                    horizon=4.0))
+    world.command(JointTrajectoryCommand(start=0.0, times=plan.t, positions=plan.theta,
+                                         velocities=plan.theta_dot, efforts=plan.tau))
+    scene = TruthScene(s, world.dyn)
+    steps = round(0.1 / world.dt)
+    tick = scene_t = 0.0
+    for _ in range(ticks):
+        t0 = time.thread_time()
+        for _ in range(steps):
+            world.step()
+        t, q, v = world.t, world.q, world.v
+        msgs = [clock_to_msg(t), joint_state_to_msg(t, ["j1", "j2"], world.theta, world.dtheta,
+                                                    world.tau),
+                odometry_to_msg(t, "world", "base_link", np.r_[q[:2], 0.0], [0, 0, 0, 1.0],
+                                np.r_[v[:2], 0.0], np.r_[0.0, 0.0, v[2]])]
+        R_e, r_e, _, _ = world.end_effector()
+        msgs += [pose_stamped_to_msg(t, "world", r_e, rot_to_quat(R_e)),
+                 wrench_stamped_to_msg(t, "base_link", np.zeros(3), np.zeros(3)),
+                 odometry_to_msg(t, "world", "target", world.target.position,
+                                 world.target.orientation, np.zeros(3), np.zeros(3))]
+        for m in msgs:
+            serialize_message(m)
+        t1 = time.thread_time()
+        serialize_message(scene_to_msg(scene.build(q[:3], world.theta, world.target.position,
+                                                   world.target.orientation), t))
+        t2 = time.thread_time()
+        tick += t1 - t0
+        scene_t += t2 - t1
+        if world.t >= 4.0:  # keep the approach (the trail grows): restart the plan
+            world = CaptureWorld(s)
+            world.command(JointTrajectoryCommand(start=0.0, times=plan.t, positions=plan.theta,
+                                                 velocities=plan.theta_dot, efforts=plan.tau))
+            scene = TruthScene(s, world.dyn)
+    return tick / ticks * 1e3, scene_t / ticks * 1e3
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--config", default="config/paper_table1.yaml")
@@ -146,6 +211,12 @@ def main() -> None:
             cost = 1.0 - med / base
             print(f"  {v:11s}: median {med:6.2f}x, cost vs baseline {cost * 100:+5.1f} % "
                   f"(goal <= {RTF_COST_GOAL * 100:.0f} %: ratio {cost / RTF_COST_GOAL:+.2f})")
+        tick_ms, scene_ms = scene_share_of_a_tick(args.config)
+        rate = load_scenario(args.config)["viz.scene_rate"]
+        per_tick = scene_ms * min(1.0, rate / 10.0)
+        print(f"(a') simulator thread CPU per 0.1 s sim tick: {tick_ms:.2f} ms; one scene "
+              f"{scene_ms:.2f} ms, at viz.scene_rate {rate:g} Hz {per_tick:.2f} ms per tick "
+              f"(+{per_tick / tick_ms * 100:.0f} % of the simulator's work)")
         print("(b) animation of the paper run (paced, configured factor)")
         _, bag, _ = one_run(args.config, folder, "scene", args.domain, paced=True)
         from capture_planner.viz.animate import animate_bag, load_animation

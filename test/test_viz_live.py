@@ -33,6 +33,7 @@ CONFIG = REPO / "config" / "paper_table1.yaml"
 SUBPROTOCOL = "foxglove.sdk.v1"
 WANTED = ("/joint_states", "/visualization/scene", "/robot_description", "/clock",
           "/target/truth", "/diagnostics")
+FRAMES = "/live/frame_transforms"
 
 
 def _free_port() -> int:
@@ -90,7 +91,7 @@ async def _client(port: int, deadline: float) -> dict[str, Any]:
             out["messages"].setdefault(topic, []).append((log_time, bytes(frame[13:])))
             if all(len(out["messages"].get(t, ())) >= 3 or (t == "/robot_description" and
                                                             out["messages"].get(t))
-                   for t in WANTED):
+                   for t in WANTED) and len(out["messages"].get(FRAMES, ())) >= 10:
                 break
     return out
 
@@ -287,3 +288,99 @@ def test_report_recovers_a_bag_cut_short_and_takes_limits_from_it(live_run, tmp_
     assert report.main([str(cut), "--recover", "--out", str(tmp_path / "b")]) == 0
     assert (tmp_path / "b" / "fig6_torques.png").exists()
     assert report._recorded_effort_limits(cut, True) == [3.0]
+
+
+def _varint(buf: bytes, i: int) -> tuple[int, int]:
+    shift = value = 0
+    while True:
+        b = buf[i]
+        i += 1
+        value |= (b & 0x7F) << shift
+        shift += 7
+        if not b & 0x80:
+            return value, i
+
+
+def _protobuf(buf: bytes) -> dict[int, list]:
+    """Fields of one protobuf message by number (wire format; no protobuf package installed)."""
+    out: dict[int, list] = {}
+    i = 0
+    while i < len(buf):
+        key, i = _varint(buf, i)
+        number, wire = key >> 3, key & 7
+        if wire == 0:
+            value, i = _varint(buf, i)
+        elif wire == 1:
+            value, i = struct.unpack_from("<d", buf, i)[0], i + 8
+        elif wire == 2:
+            n, i = _varint(buf, i)
+            value, i = bytes(buf[i:i + n]), i + n
+        elif wire == 5:
+            value, i = struct.unpack_from("<f", buf, i)[0], i + 4
+        else:
+            raise ValueError(f"wire type {wire}")
+        out.setdefault(number, []).append(value)
+    return out
+
+
+def _frame_transforms(buf: bytes) -> list[tuple[int, str, str, np.ndarray]]:
+    """(stamp ns, parent, child, translation) of a foxglove.FrameTransforms message."""
+    out = []
+    for tf in _protobuf(buf).get(1, []):
+        f = _protobuf(tf)
+        ts = _protobuf(f[1][0]) if 1 in f else {}
+        stamp = ts.get(1, [0])[0] * 10**9 + ts.get(2, [0])[0]
+        vec = _protobuf(f[4][0]) if 4 in f else {}
+        out.append((stamp, f[2][0].decode(), f[3][0].decode(),
+                    np.array([vec.get(k, [0.0])[0] for k in (1, 2, 3)])))
+    return out
+
+
+def test_protobuf_reader_reads_the_sdk_encoding() -> None:
+    from foxglove.messages import FrameTransform, FrameTransforms, Quaternion, Timestamp, Vector3
+
+    msg = FrameTransforms(transforms=[FrameTransform(
+        timestamp=Timestamp(sec=41, nsec=5), parent_frame_id="world", child_frame_id="link2",
+        translation=Vector3(x=1.5, y=-0.25, z=0.0), rotation=Quaternion(x=0, y=0, z=0, w=1))])
+    (stamp, parent, child, t), = _frame_transforms(msg.encode())
+    assert (stamp, parent, child) == (41 * 10**9 + 5, "world", "link2")
+    assert np.allclose(t, [1.5, -0.25, 0.0])
+
+
+def test_live_frame_transforms_place_the_links_by_forward_kinematics(live_run) -> None:
+    """The live view's frame transforms (world -> every link, end effector, target, grasp point)
+    against Pinocchio FK of the live joint states and base odometry with the same stamp."""
+    from rclpy.serialization import deserialize_message
+
+    from capture_msgs_py import odometry_from_msg, quaternion_to_yaw
+    from capture_msgs_py.topics import TOPICS
+
+    _, seen = live_run
+    assert seen["channels"][FRAMES]["schemaName"] == "foxglove.FrameTransforms"
+    joints, base = {}, {}
+    for topic, store in (("/joint_states", joints), ("/base/odom", base)):
+        for _, data in seen["messages"][topic]:
+            msg = deserialize_message(data, TOPICS[topic].msg_type)
+            store[_stamp(msg)] = msg
+    s = load_scenario(CONFIG)
+    pm = pin.buildModelFromUrdf(str(s.resolve_path(s["scenario.urdf"])), pin.JointModelPlanar())
+    data = pm.createData()
+    robot_checked = 0
+    children: set[str] = set()
+    for _, payload in seen["messages"][FRAMES]:
+        tfs = _frame_transforms(payload)
+        children |= {c for _, _, c, _ in tfs}
+        assert all(p == "world" for _, p, _, _ in tfs)
+        stamp = tfs[0][0]
+        if tfs[0][2] != "base_link" or stamp not in joints or stamp not in base:
+            continue
+        od = odometry_from_msg(base[stamp])
+        yaw = quaternion_to_yaw(od.quaternion)
+        q = np.r_[od.position[0], od.position[1], np.cos(yaw), np.sin(yaw),
+                  np.array(joints[stamp].position)]
+        pin.framesForwardKinematics(pm, data, q)
+        for _, _, child, t in tfs:
+            assert np.linalg.norm(t - data.oMf[pm.getFrameId(child)].translation) < 1e-3, child
+        robot_checked += 1
+    assert robot_checked >= 3
+    assert {"base_link", "link1", "link2", "end_effector", "target", "grasp_point"} <= children

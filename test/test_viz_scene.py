@@ -125,11 +125,12 @@ def test_tip_trail_accumulates_and_is_bounded() -> None:
     scene = vs.TruthScene(s, d)
     theta0 = np.array(s["initial.joint_positions"])
     tips = []
-    for k in range(8):
+    for k in range(12):
         prims = {p.key: p for p in scene.build(np.zeros(3), theta0 + 0.05 * k, np.ones(3),
                                                 np.array([0, 0, 0, 1.0]))}
         tips.append(prims[(vs.NS_END_EFFECTOR, 0)].position)
-        if k >= 1:
+        assert ((vs.NS_TIP_TRAIL, 0) in prims) == (k % vs.TRAIL_EVERY == 0 and k >= 1)
+        if (vs.NS_TIP_TRAIL, 0) in prims:
             trail = prims[(vs.NS_TIP_TRAIL, 0)].points
             assert np.allclose(trail, tips[-min(len(tips), 5):])
 
@@ -163,8 +164,9 @@ def test_marker_array_conversion_keeps_frame_namespaces_ids_and_geometry() -> No
     scene = vs.TruthScene(s, d)
     theta = np.array(s["initial.joint_positions"])
     base = np.r_[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]
-    prims = scene.build(base, theta, np.array([2.6, 0.3, 1.6]), np.array([0, 0, 0, 1.0]))
-    prims = scene.build(base, theta + 0.1, np.array([2.6, 0.3, 1.6]), np.array([0, 0, 0, 1.0]))
+    for k in range(vs.TRAIL_EVERY + 1):  # the last one carries the trail
+        prims = scene.build(base, theta + 0.1 * k, np.array([2.6, 0.3, 1.6]),
+                            np.array([0, 0, 0, 1.0]))
     msg = deserialize_message(serialize_exact(scene_to_msg(prims, 12.345)), MarkerArray)
     markers = markers_by_key(msg)
     assert len(markers) == len(prims)  # (namespace, id) unique

@@ -33,7 +33,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile
 
-from capture_msgs_py.frames import END_EFFECTOR, GRASP_POINT, TARGET, WORLD
+from capture_msgs_py.frames import GRASP_POINT, TARGET, WORLD
 from capture_msgs_py.topics import BASE_ODOM, JOINT_STATES, SCENE, TARGET_TRUTH, TOPICS
 from capture_planner.bag.schema import full_type_name, schema_text
 from capture_planner.viz.scene import PLAN_PREFIX
@@ -175,47 +175,50 @@ class _FrameTracker:
         self.model = dyn.model
         self.grasp_point = TargetProperties.from_scenario(scenario).grasp_point
         self.channel = FrameTransformsChannel(FRAME_TRANSFORMS_TOPIC, context=context)
-        self.base_pose: np.ndarray | None = None
+        self._joint_data: bytes | None = None
         self._next: dict[str, float] = {}
 
     def on_message(self, topic: str, data: bytes, log_time: int) -> None:
+        """Joint states are kept as bytes; a base odometry with the same stamp (published right
+        after them) gives the robot's frames; the target truth gives target and grasp point.
+        At most ``FRAME_RATE_HZ`` each."""
         from rclpy.serialization import deserialize_message
-
-        if topic != BASE_ODOM:  # the base pose is kept at its full rate (cheap), the rest throttled
-            now = time.monotonic()
-            if now < self._next.get(topic, 0.0):
-                return
-            self._next[topic] = now + 1.0 / FRAME_RATE_HZ
 
         from capture_msgs_py import joint_state_from_msg, odometry_from_msg, quaternion_to_yaw
         from capture_planner.core.target import quat_to_rot, rot_to_quat
 
+        if topic == JOINT_STATES:
+            self._joint_data = data
+            return
+        now = time.monotonic()
+        if now < self._next.get(topic, 0.0):
+            return
         msg = deserialize_message(data, TOPICS[topic].msg_type)
         stamp = msg.header.stamp
-        if topic == BASE_ODOM:
-            od = odometry_from_msg(msg)
-            q = np.asarray(od.quaternion, float)
-            self.base_pose = np.r_[od.position[:2], quaternion_to_yaw(q)] if self.model.planar \
-                else np.r_[od.position, q]
-            return
+        od = odometry_from_msg(msg)
+        q = np.asarray(od.quaternion, float)
         if topic == TARGET_TRUTH:
-            od = odometry_from_msg(msg)
-            q = np.asarray(od.quaternion, float)
+            self._next[topic] = now + 1.0 / FRAME_RATE_HZ
             grasp = np.asarray(od.position) + quat_to_rot(q) @ self.grasp_point
             self.channel.log(self._transforms(stamp, [(TARGET, od.position, q),
                                                       (GRASP_POINT, grasp, q)]), log_time=log_time)
             return
-        if self.base_pose is None:
+        if self._joint_data is None:
             return
-        js = joint_state_from_msg(msg)
+        js_msg = deserialize_message(self._joint_data, TOPICS[JOINT_STATES].msg_type)
+        if (js_msg.header.stamp.sec, js_msg.header.stamp.nanosec) != (stamp.sec, stamp.nanosec):
+            return  # not the same instant: try the next odometry
+        js = joint_state_from_msg(js_msg)
         if js.positions is None or len(js.positions) != self.model.n_joints:
             return
-        qv = self.kin.configuration(self.base_pose, js.positions)
+        self._next[topic] = now + 1.0 / FRAME_RATE_HZ
+        base_pose = np.r_[od.position[:2], quaternion_to_yaw(q)] if self.model.planar \
+            else np.r_[od.position, q]
+        qv = self.kin.configuration(base_pose, js.positions)
         origins, rot = self.kin.bodies(qv)
         R_e, r_e = self.kin.end_effector(qv)
         frames = [(b.name, origins[i], rot_to_quat(rot[i])) for i, b in enumerate(self.model.bodies)]
-        frames.append((END_EFFECTOR if self.model.ee_name == END_EFFECTOR else self.model.ee_name,
-                       r_e, rot_to_quat(R_e)))
+        frames.append((self.model.ee_name, r_e, rot_to_quat(R_e)))
         self.channel.log(self._transforms(stamp, frames), log_time=log_time)
 
     def _transforms(self, stamp: Any, frames: list[tuple[str, Any, Any]]) -> Any:

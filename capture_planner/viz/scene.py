@@ -193,6 +193,9 @@ def base_half_extents(scenario: Scenario, model_first_joint: np.ndarray) -> np.n
 
 
 TRAIL_SPACING = 5e-3  # m, least distance between trail points
+#: The trail is drawn in every TRAIL_EVERY-th scene only (it changes slowly, and with hundreds of
+#: points it costs as much as the rest of the scene); a viewer keeps the last one meanwhile.
+TRAIL_EVERY = 5
 
 
 class TipTrail:
@@ -225,11 +228,13 @@ class TruthScene:
         self.base_half = base_half_extents(
             scenario, first.origin[:3, 3] if first is not None else np.zeros(0))
         self.trail = TipTrail(scenario["viz.trail_length"])
+        self._builds = 0
 
     def build(self, base_pose: np.ndarray, theta: np.ndarray, target_position: np.ndarray,
               target_orientation: np.ndarray, trail: bool = True) -> list[Primitive]:
         """Primitives for the robot at (base pose, joint angles) and the target at its pose; adds
-        the tip to the trail when ``trail``."""
+        the tip to the trail when ``trail`` (the trail primitive is in every ``TRAIL_EVERY``-th
+        scene)."""
         m = self.model
         q = self.kin.configuration(base_pose, theta)
         origins, rot = self.kin.bodies(q)
@@ -256,7 +261,8 @@ class TruthScene:
                                  TARGET_COLOR)
         if trail:
             self.trail.add(r_e)
-        tp = self.trail.primitive()
+        tp = self.trail.primitive() if self._builds % TRAIL_EVERY == 0 else None
+        self._builds += 1
         if tp is not None:
             out.append(tp)
         return out
