@@ -384,3 +384,54 @@ def test_live_frame_transforms_place_the_links_by_forward_kinematics(live_run) -
         robot_checked += 1
     assert robot_checked >= 3
     assert {"base_link", "link1", "link2", "end_effector", "target", "grasp_point"} <= children
+
+
+def test_live_view_node_alone_listens_on_loopback_and_advertises_the_registry() -> None:
+    """The ``live_view`` console script (``ros2 run capture_planner live_view``): default bind
+    127.0.0.1, every registry topic advertised to a client, clean exit on Ctrl-C."""
+    import os
+    import shutil
+    import signal
+    import subprocess
+    import sys
+
+    import psutil
+
+    from capture_msgs_py.topics import TOPICS
+
+    port = _free_port()
+    exe = shutil.which("live_view", path=str(Path(sys.executable).parent)) or "live_view"
+    env = dict(os.environ, ROS_DOMAIN_ID="94", PYTHONPATH=str(REPO))
+    proc = subprocess.Popen([exe, "--port", str(port)], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 30.0
+        addrs: list[str] = []
+        while time.monotonic() < deadline and not addrs:
+            assert proc.poll() is None, proc.stdout.read() if proc.stdout else ""
+            addrs = [c.laddr.ip for c in psutil.Process(proc.pid).net_connections(kind="tcp")
+                     if c.status == psutil.CONN_LISTEN and c.laddr.port == port]
+            time.sleep(0.1)
+        assert addrs and set(addrs) == {"127.0.0.1"}
+
+        async def advertised() -> set[str]:
+            import websockets
+
+            topics: set[str] = set()
+            async with websockets.connect(f"ws://127.0.0.1:{port}",
+                                          subprotocols=[SUBPROTOCOL]) as ws:
+                while not set(TOPICS) <= topics:
+                    op = json.loads(await asyncio.wait_for(ws.recv(), timeout=10.0))
+                    if op.get("op") == "advertise":
+                        topics |= {ch["topic"] for ch in op["channels"]}
+            return topics
+
+        assert set(TOPICS) <= asyncio.run(advertised())
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            code = proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            code = None
+    assert code == 0
