@@ -182,3 +182,24 @@ def test_marker_array_conversion_keeps_frame_namespaces_ids_and_geometry() -> No
     # the scene's shape numbers are visualization_msgs/Marker's constants
     for shape in vs.Shape:
         assert getattr(Marker, shape.name) == shape.value
+
+
+def test_scene_errors_never_reach_the_node() -> None:
+    """A failure drawing the scene is logged, not raised into the simulator loop or the planner."""
+    from capture_planner.viz.publishers import PlanScenePublisher
+
+    warnings: list[str] = []
+
+    class Logger:
+        def warning(self, text: str, **_: object) -> None:
+            warnings.append(text)
+
+    class Node:
+        def get_logger(self) -> Logger:
+            return Logger()
+
+    pub = PlanScenePublisher.__new__(PlanScenePublisher)
+    pub.node = Node()
+    pub.enabled = True
+    pub.plan(1.0, object())  # no end_effector attribute: AttributeError inside
+    assert len(warnings) == 1  # logged once, nothing raised

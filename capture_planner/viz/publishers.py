@@ -19,6 +19,22 @@ from capture_planner.core.dynamics import FreeFloatingDynamics
 from capture_planner.viz.scene import PlanScene, TruthScene
 
 
+def _guarded(method: Any) -> Any:
+    """The scene must never disturb its node: an error drawing it is logged (throttled), not
+    raised into the simulator's loop, the planner's solve thread or an executor."""
+    import functools
+
+    @functools.wraps(method)
+    def wrapper(self: Any, *args: Any, **kwargs: Any) -> None:
+        try:
+            method(self, *args, **kwargs)
+        except Exception as exc:
+            self.node.get_logger().warning(f"scene not drawn: {type(exc).__name__}: {exc}",
+                                           throttle_duration_sec=10.0)
+
+    return wrapper
+
+
 def _publisher(node: Node, topic: str) -> Any:
     from capture_planner.nodes.common import create_topic_publisher
 
@@ -29,6 +45,7 @@ class TruthScenePublisher:
     """The simulator's scene at ``viz.scene_rate`` (sim time) and its URDF, latched, once."""
 
     def __init__(self, node: Node, scenario: Scenario, dynamics: FreeFloatingDynamics) -> None:
+        self.node = node
         rate = float(scenario["viz.scene_rate"])
         self.period = 1.0 / rate if rate > 0 else None
         self.next_t = -np.inf
@@ -38,6 +55,7 @@ class TruthScenePublisher:
         urdf = scenario.resolve_path(scenario["scenario.urdf"])
         self.description.publish(String(data=urdf.read_text()))
 
+    @_guarded
     def update(self, world: Any) -> None:
         """Publish the scene of ``world`` (a ``core.world.CaptureWorld``) when it is due."""
         if self.scene is None or world.t < self.next_t - 1e-9:
@@ -68,6 +86,7 @@ class PlanScenePublisher:
         spec = TOPICS[CAPTURE_PREDICTION]
         node.create_subscription(spec.msg_type, spec.name, self._on_prediction, spec.qos)
 
+    @_guarded
     def _on_prediction(self, msg: Any) -> None:
         od = odometry_from_msg(msg)
         pos, quat = np.asarray(od.position, float), np.asarray(od.quaternion, float)
@@ -78,6 +97,7 @@ class PlanScenePublisher:
         self.stamp = time_to_seconds(msg.header.stamp)
         self.publish()
 
+    @_guarded
     def plan(self, start: float, plan: Any) -> None:
         """A published plan (``core.plan.Plan`` starting at ``start`` [s]): draw its tip path."""
         self.path = np.asarray(plan.end_effector, float)
