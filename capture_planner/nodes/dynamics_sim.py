@@ -55,6 +55,7 @@ from capture_planner.nodes.common import (
     spin_node,
 )
 from capture_planner.nodes.parameters import declare_node_parameter, follow_clock
+from capture_planner.viz.publishers import TruthScenePublisher
 
 
 class DynamicsSim(Node):
@@ -97,6 +98,7 @@ class DynamicsSim(Node):
         topics = (CLOCK, JOINT_STATES, BASE_ODOM, END_EFFECTOR_POSE, BASE_REACTION_WRENCH,
                   TARGET_TRUTH, TARGET_MEASUREMENT)
         self.pubs = {name: create_topic_publisher(self, name) for name in topics}
+        self.scene = TruthScenePublisher(self, self.scenario, self.world.dyn)  # scene + URDF
         spec = TOPICS[PLANNER_TRAJECTORY]
         self.create_subscription(spec.msg_type, spec.name, self._on_trajectory, spec.qos)
         self.trajectories_accepted = 0
@@ -241,6 +243,7 @@ class DynamicsSim(Node):
         self.pubs[TARGET_TRUTH].publish(odometry_to_msg(t, WORLD, TARGET, tgt.position,
                                                         tgt.orientation, lin_body,
                                                         tgt.angular_velocity))
+        self.scene.update(world)
 
     def _report_capture(self, world: CaptureWorld) -> None:
         o = world.outcome

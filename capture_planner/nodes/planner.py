@@ -59,6 +59,7 @@ from capture_planner.nodes.common import (
     report_stamp,
     spin_node,
 )
+from capture_planner.viz.publishers import PlanScenePublisher
 
 #: Period of the supervisor's time-driven transitions [s, node clock].
 TICK_PERIOD = 0.02
@@ -89,6 +90,7 @@ class Planner(Node):
         self.joint_names = m.joint_names
         self.supervisor = sv.Supervisor(s, m.lower, m.upper, m.effort)
         self.pub = create_topic_publisher(self, PLANNER_TRAJECTORY)
+        self.scene = PlanScenePublisher(self, s, self.dyn.model.planar)  # predicted pose, path
         for topic, cb in ((CAPTURE_PREDICTION, self._on_prediction), (JOINT_STATES, self._on_joints),
                           (BASE_ODOM, self._on_base)):
             spec = TOPICS[topic]
@@ -273,6 +275,8 @@ class Planner(Node):
                     tr.efforts, self.scenario["planner.command_interface"]))
                 self.plans_published += 1
                 self.published.append((tr.start, tr.end))
+                if self.last_result is not None:  # the plan this trajectory came from
+                    self.scene.plan(tr.start, self.last_result)
             elif isinstance(a, sv.Hold):
                 self.pub.publish(hold_trajectory_to_msg(
                     self.joint_names, a.positions, self.scenario["planner.command_interface"]))

@@ -203,13 +203,15 @@ def run_suite(config: str | Path | None = None, bag: str | Path | None = None,
               processes: bool = False, domain_id: int = 61, timeout: float = 300.0,
               extra_ros_args: list[str] | None = None, quiet: bool = False,
               executor: str = "per-node", namespace: str = "", publish_clock: bool = True,
-              progress: Any = None) -> SuiteResult:
+              progress: Any = None, live: bool = False, live_port: int = 8765,
+              live_host: str = "127.0.0.1") -> SuiteResult:
     """Run the closed loop once; returns a SuiteResult (never raises for a failed capture).
 
     ``namespace``: every node (and the recorder) in it, so its topics are ``/<namespace>/...``
     (also taken from a ``__ns:=`` remap in ``extra_ros_args``); ``/clock`` stays global, so a
     second suite on the same domain runs with ``publish_clock=False`` and follows the first's.
-    ``progress``: a callable taking one line (sim time and phase), e.g. ``print``."""
+    ``progress``: a callable taking one line (sim time and phase), e.g. ``print``.
+    ``live``: serve every topic over the Foxglove WebSocket protocol on ``live_host:live_port``."""
     config = default_config() if config is None else config
     namespace = namespace_of(extra_ros_args, namespace)
     _setup_environment(domain_id)
@@ -238,10 +240,15 @@ def run_suite(config: str | Path | None = None, bag: str | Path | None = None,
     nodes: list[Any] = []
     spinner = NodeSpinner(ctx, executor)
     try:
-        recorder = Recorder(bag_path, context=ctx, namespace=namespace)
+        recorder = Recorder(bag_path, context=ctx, namespace=namespace, scenario=scenario)
         monitor_node = Node("capture_suite", context=ctx, namespace=namespace)
         monitor = _Monitor(monitor_node, progress)
         nodes += [recorder, monitor_node]
+        if live:  # the live view (Foxglove WebSocket); closed with the other nodes
+            from capture_planner.nodes.live_view import LiveView
+
+            nodes.append(LiveView(host=live_host, port=live_port, scenario=scenario, context=ctx,
+                                  namespace=namespace))
         if processes:
             for name, module in NODE_MODULES.items():
                 args = [sys.executable, "-m", module, *cli, *sim_args] \
@@ -486,6 +493,12 @@ def main(argv: list[str] | None = None) -> int:
                    "in --processes mode")
     p.add_argument("--report", action="store_true",
                    help="after the run, print the bag's metrics and save Fig. 5-10 next to it")
+    p.add_argument("--animate", action="store_true",
+                   help="with --report: also animate the run (capture.mp4, or .gif without ffmpeg)")
+    p.add_argument("--live", action="store_true",
+                   help="serve every topic over Foxglove WebSocket while the run lasts")
+    p.add_argument("--port", type=int, default=8765, help="port of the live view (--live)")
+    p.add_argument("--host", default="127.0.0.1", help="address of the live view (--live)")
     args = p.parse_args(own)
     from capture_planner.core.config import ConfigError
 
@@ -494,7 +507,8 @@ def main(argv: list[str] | None = None) -> int:
         result = run_suite(config, args.output, args.processes, args.domain_id, args.timeout,
                            extra_ros_args=ros_args, quiet=args.quiet, executor=args.executor,
                            namespace=args.namespace, publish_clock=not args.follow_clock,
-                           progress=None if args.quiet else _print_flush)
+                           progress=None if args.quiet else _print_flush, live=args.live,
+                           live_port=args.port, live_host=args.host)
     except (ConfigError, FileNotFoundError) as exc:
         print(f"capture-suite: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
@@ -504,7 +518,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.report and result.bag is not None and result.bag.exists():
         from capture_planner.suite import report
 
-        report.main([str(result.bag)])
+        report.main([str(result.bag)] + (["--animate"] if args.animate else []))
     return 0 if result.captured and not result.error else 1
 
 
