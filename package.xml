@@ -32,6 +32,7 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-pil</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-lxml</exec_depend>
   <exec_depend>casadi-pip</exec_depend>
@@ -40,6 +41,8 @@
        Install them with `pip install -r requirements.txt` (exact versions pinned there). -->
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-psutil</test_depend>
+  <test_depend>python3-websockets</test_depend>
   <test_depend>python3-pytest-timeout</test_depend>
   <test_depend>pinocchio</test_depend>
 

@@ -29,7 +29,9 @@ IMPORT_KEYS = {
     "nav_msgs": "nav_msgs", "sensor_msgs": "sensor_msgs", "trajectory_msgs": "trajectory_msgs",
     "diagnostic_msgs": "diagnostic_msgs", "visualization_msgs": "visualization_msgs",
     "rosgraph_msgs": "rosgraph_msgs", "numpy": "python3-numpy", "scipy": "python3-scipy",
-    "yaml": "python3-yaml", "matplotlib": "python3-matplotlib", "tqdm": "python3-tqdm",
+    "yaml": "python3-yaml", "matplotlib": "python3-matplotlib", "PIL": "python3-pil",
+    "psutil": "python3-psutil",
+    "tqdm": "python3-tqdm",
     "lxml": "python3-lxml", "casadi": "casadi-pip", "websockets": "python3-websockets",
     "pytest": "python3-pytest", "pinocchio": "pinocchio",
 }
