@@ -1,4 +1,4 @@
-"""Planner benchmark against the goals of issue 4 (run by hand; prints medians and ratios, no
+"""Planner benchmark against the planner's speed goals (run by hand; prints medians and ratios, no
 assertions).
 
     PYTHONPATH=. .venv/bin/python bench/bench_planner.py [config] [--repeat R]

@@ -9,7 +9,7 @@
     /target/state (the truth state propagated to the stamp, twist in the target frame, small
     covariances) and times until /planner/trajectory arrives.  Then every estimate is shifted by
     2 cm alternately (each one moves the grasp point beyond ``planner.replan_tolerance``, so it
-    triggers a new prediction and a replan).  Goal: planning bound 0.5 s (issue 4's
+    triggers a new prediction and a replan).  Goal: planning bound 0.5 s (the planner's
     best-estimator goal) + 50 ms = 0.55 s.  The estimate -> /capture/prediction share is printed
     too.
 (b) The simulator's real-time factor on the paper scenario: ``core.world.CaptureWorld`` stepped

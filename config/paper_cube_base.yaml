@@ -15,7 +15,7 @@
       joint_positions: [0.5235987755982988, 0.7853981633974483]   # pi/6, pi/4 (Sec. 5.1)
       joint_velocities: [0.0, 0.0]
       base_pose: [0.0, 0.0, 0.0]
-    # TARGET (issue 3): the paper's printed R(t0), R(t_f), r(t0), v(t0) are mutually inconsistent
+    # TARGET: the paper's printed R(t0), R(t_f), r(t0), v(t0) are mutually inconsistent
     # with w t_f: R(t0) -> R(t_f) turns -165 deg but w t_f = +124 deg; w z x R(t0) a = [-0.27, 0]
     # m/s, not the printed v(t0) = [0, 0.2705]; |r(t_f) - r(t0)| = 0.76 m matches neither chord
     # (0.88 m for 124 deg, 0.99 m for 165 deg on |a| = 0.5 m).
