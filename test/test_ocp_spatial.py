@@ -13,7 +13,8 @@ import pytest
 from capture_planner.core.config import load_scenario
 from capture_planner.core.dynamics import dynamics_from_scenario
 from capture_planner.core.ocp import CaptureOCP, OCPSettings, ocp_from_scenario
-from capture_planner.core.ocp_spatial import SpatialCaptureOCP, SpatialSettings, quat_to_rot_np
+from capture_planner.core.ocp_spatial import SpatialCaptureOCP, SpatialSettings
+from capture_planner.core.rotations import quat_to_rot
 from capture_planner.core.sampling import attitude_change, evaluate_trajectory
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -81,7 +82,7 @@ def paper_free():
 def pin_resimulate(pm, d, t, tau, q0, v0, dt=1e-3):
     """RK4 on the Lie group with Pinocchio's ABA: base unactuated, joint torques linear in t.
     q0, v0 in our coordinates (world-axis base twist); returns Pinocchio's final (q, v)."""
-    R = quat_to_rot_np(q0[3:7])
+    R = quat_to_rot(q0[3:7])
     q = np.r_[q0[:7], q0[7:]]
     v = np.r_[R.T @ v0[:3], R.T @ v0[3:6], v0[6:]]
 
@@ -130,7 +131,7 @@ def test_reaction_torque_is_the_base_euler_equation(servicer, ocp, nominal):
         q, v = nominal.q[k], nominal.v[k]
         dv = np.asarray(d.f_forward_dynamics(q, v, nominal.tau[k])).ravel()
         w_com, _ = d.f_reaction_wrench(q, v, dv)
-        R = quat_to_rot_np(q[3:7])
+        R = quat_to_rot(q[3:7])
         assert np.allclose(np.asarray(w_com).ravel()[3:], R @ nominal.tau_r[k], atol=1e-6)
 
 
@@ -175,7 +176,7 @@ def test_match_mode_ends_at_the_grasp_velocity(paper_free):
     s, d, _, th0, pose0, r_ef, nominal = paper_free
     ocp = SpatialCaptureOCP(d, OCPSettings(intervals=20, tolerance=1e-9),
                             spatial=SpatialSettings(terminal="match"))
-    v_ef = quat_to_rot_np(pose0[3:7]) @ np.array([0.03, -0.02, 0.0])
+    v_ef = quat_to_rot(pose0[3:7]) @ np.array([0.03, -0.02, 0.0])
     r = ocp.solve(th0, r_ef, 4.0, pose0, guess=nominal.w, grasp_velocity=v_ef)
     assert r.ok, r.reason
     _, v_e = check_resimulation(s, d, r, th0, pose0, r_ef)

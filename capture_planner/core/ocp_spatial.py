@@ -45,6 +45,7 @@ from .dynamics import FreeFloatingDynamics
 from .kinematics import ArmKinematics
 from .layout import Layout
 from .ocp import IpoptOCP, OCPResult, OCPSettings
+from .rotations import quat_multiply, quat_to_rot
 
 IDENTITY_POSE = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
 
@@ -68,21 +69,6 @@ def quat_mul(p: Any, q: Any) -> Any:
     """Hamilton product p (x) q of [x, y, z, w] quaternions (CasADi)."""
     pv, pw, qv, qw = p[:3], p[3], q[:3], q[3]
     return ca.vertcat(pw * qv + qw * pv + ca.cross(pv, qv), pw * qw - ca.dot(pv, qv))
-
-
-def quat_mul_np(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Hamilton product of [x, y, z, w] quaternions, rows broadcast (numbers)."""
-    p, q = np.asarray(p, float), np.asarray(q, float)
-    pv, pw, qv, qw = p[..., :3], p[..., 3:], q[..., :3], q[..., 3:]
-    return np.concatenate([pw * qv + qw * pv + np.cross(pv, qv),
-                           pw * qw - np.sum(pv * qv, -1, keepdims=True)], -1)
-
-
-def quat_to_rot_np(q: np.ndarray) -> np.ndarray:
-    x, y, z, w = np.asarray(q, float) / np.linalg.norm(q)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
 
 
 def kane_generalized_force(d: FreeFloatingDynamics) -> ca.SX:
@@ -202,7 +188,7 @@ class SpatialCaptureOCP(IpoptOCP):
             th, dth = rng.uniform(lo, hi), rng.normal(size=n)
             quat = rng.normal(size=4)
             quat /= np.linalg.norm(quat)
-            R = quat_to_rot_np(quat)
+            R = quat_to_rot(quat)
             w_b = np.asarray(self.f_w(th, dth)).ravel()
             vt_b = np.asarray(self.f_vt(th, w_b, dth)).ravel()
             q = np.r_[0.4, -0.3, 0.2, quat, th]
@@ -404,8 +390,8 @@ class SpatialCaptureOCP(IpoptOCP):
         z = self.knot.split(wv.reshape(K, self.nz).T)
         quat0 = p[self.par["pose0"]][3:7]
         sig = z["sigma"].T
-        quat = quat_mul_np(quat0[None, :], np.array([mrp_to_quat(s) for s in sig]))
-        R = [quat_to_rot_np(qk) for qk in quat]
+        quat = quat_multiply(quat0[None, :], np.array([mrp_to_quat(s) for s in sig]))
+        R = [quat_to_rot(qk) for qk in quat]
         rc = self._com(p)
         g = np.asarray(self.dyn.f_com.map(K)(np.vstack([np.zeros((3, K)), quat.T, z["theta"]]))).T
         pos = rc[None, :] - g

@@ -477,7 +477,7 @@ def evaluate_spatial(ocp: Any, t: np.ndarray, theta: np.ndarray, theta_dot: np.n
     classical Runge-Kutta with ``substeps`` steps per knot interval (all rates in one mapped
     call); base translation from the fixed system COM; torques and tau_r (base axes) by the
     inverse dynamics of the OCP."""
-    from .ocp_spatial import quat_mul_np
+    from .rotations import quat_multiply
 
     t = np.asarray(t, float)
     theta, theta_dot = np.asarray(theta, float), np.asarray(theta_dot, float)
@@ -494,7 +494,7 @@ def evaluate_spatial(ocp: Any, t: np.ndarray, theta: np.ndarray, theta_dot: np.n
     wb = np.asarray(ocp.f_w.map(m)(spline(ts).T, dspline(ts).T)).T.reshape(-1, 3, 3)
 
     def rate(q: np.ndarray, w: np.ndarray) -> np.ndarray:
-        return 0.5 * quat_mul_np(q, np.r_[w, 0.0])
+        return 0.5 * quat_multiply(q, np.r_[w, 0.0])
 
     quat = np.zeros((K, 4))
     q = pose0[3:7] / np.linalg.norm(pose0[3:7])
