@@ -8,32 +8,13 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
 
+from capture_planner.core.loop import RunResult
+
 BUILDS_FILE_ENV = "CAMPAIGN_STUB_BUILDS"  # if set: append this process's pid on each build
-
-
-@dataclass(frozen=True)
-class StubResult:
-    seed: int
-    captured: bool
-    status: str
-    miss_distance: float
-    relative_speed: float
-    cos_beta: float
-    t_f: float
-    max_base_attitude_change: float
-    peak_torque: float
-    replans: int
-    plan_latency_s: float
-    wall_s: float
-    reason: str = ""
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
 
 
 class StubRunner:
@@ -45,7 +26,7 @@ class StubRunner:
                 fh.write(f"{os.getpid()}\n")
 
     def run(self, seed: int, *, scenario: Any = None, truth_overrides: Any = None,
-            replan: Any = None, bag: Any = None) -> StubResult:
+            replan: Any = None, bag: Any = None) -> RunResult:
         t = time.perf_counter()
         time.sleep(float(os.environ.get("CAMPAIGN_STUB_DELAY", "0.05")))
         s = scenario or self.scenario
@@ -54,7 +35,7 @@ class StubRunner:
         miss = abs(float(rng.normal(0.0, 0.006))) + 0.2 * latency + 0.001 * abs(
             s["target.angular_velocity"][2] - 0.541) * 100
         captured = miss <= s["sim.capture_tolerance"]
-        return StubResult(seed=seed, captured=captured, status="captured" if captured else "missed",
+        return RunResult(seed=seed, captured=captured, status="captured" if captured else "missed",
                           miss_distance=miss, relative_speed=0.27, cos_beta=0.999, t_f=4.0,
                           max_base_attitude_change=0.27 + float(rng.normal(0, 0.01)),
                           peak_torque=3.0, replans=int(rng.integers(0, 3)), plan_latency_s=0.3,
