@@ -461,3 +461,62 @@ def test_gate_after_commitment_refines_the_committed_opportunity():
     assert codes(g.on_search_result(41.3, cp(dx=0.08))) == [StatusCode.INCONSISTENT]
     g.on_trajectory(41.4, 41.4, 1)  # a hold cancels the commitment
     assert not g.committed(41.5)
+
+
+# ------------------------------------------------------------- base pose of a replan
+def test_replan_base_pose_follows_the_reference_across_trajectories():
+    """A base measurement older than the trajectory in force is moved to the replan's start
+    along the planned base path of every trajectory in force in between (planar yaw)."""
+    sup = approach(**{"planner.replan_start_delay": 0.2})
+    assert sup.on_base_state(40.0, BaseState(40.0, np.array([0.0, 0.0, 0.0]))) == []
+    sup.on_prediction(41.0, pred(41.0, t_f=44.01, dx=0.002))
+    req = only(sup.tick(41.0), RequestPlan)
+    assert req.start == pytest.approx(41.2)
+    # FakePlan: base yaw -0.01 rad/s over each trajectory; measured at 40.0 = the first start
+    assert req.request.base_pose0[2] == pytest.approx(-0.01 * 1.2)
+    theta, _, _ = sup.active.trajectory.sample(req.start)
+    only(answer(sup, req, 41.05, theta0=theta), PublishTrajectory)
+    # the latest base measurement (41.1) is older than the new trajectory's start (41.2)
+    sup.on_base_state(41.1, BaseState(41.1, np.array([0.0, 0.0, 0.5])))
+    sup.on_prediction(41.6, pred(41.6, t_f=44.02, dx=0.004))
+    req2 = only(sup.tick(41.6), RequestPlan)
+    assert req2.start == pytest.approx(41.8)
+    # 0.1 s on the first trajectory, then 0.6 s on the second
+    assert req2.request.base_pose0[2] == pytest.approx(0.5 - 0.01 * 0.1 - 0.01 * 0.6)
+
+
+def test_planned_base_path_composes_free_root_rotations():
+    from capture_planner.core.rotations import quat_multiply, yaw_to_quat
+    from capture_planner.core.supervisor import PlannedBasePath, _Active
+    from capture_planner.core.world import JointTrajectoryCommand
+
+    def segment(start: float, rate: float, v: np.ndarray) -> _Active:
+        t = np.linspace(0.0, 2.0, 41)
+        rows = np.array([np.r_[v * tk, yaw_to_quat(rate * tk)] for tk in t])
+        z = np.zeros((41, 2))
+        traj = JointTrajectoryCommand(start=start, times=t, positions=z, velocities=z,
+                                      efforts=z, accelerations=z)
+        return _Active(traj, start + 2.0, GRASP, rows, t)
+
+    path = PlannedBasePath()
+    path.add(segment(10.0, 0.1, np.array([0.01, 0.0, 0.0])))
+    path.add(segment(10.5, -0.3, np.array([0.0, 0.02, 0.0])))
+    q_m = np.array([0.0, math.sin(0.2), 0.0, math.cos(0.2)])  # 0.4 rad about y
+    pose = path.advance(np.r_[1.0, 2.0, 3.0, q_m], 10.2, 11.0)
+    # 0.3 s at +0.1 rad/s about body z, then 0.5 s at -0.3 rad/s: body increments compose
+    expected_q = quat_multiply(q_m, yaw_to_quat(0.1 * 0.3 - 0.3 * 0.5))
+    np.testing.assert_allclose(pose[:3], [1.0 + 0.01 * 0.3, 2.0 + 0.02 * 0.5, 3.0], atol=1e-12)
+    assert abs(abs(float(np.dot(pose[3:], expected_q))) - 1.0) < 1e-9
+    # a later trajectory replaces the rest of the earlier ones from its start
+    path.add(segment(10.3, 0.0, np.zeros(3)))
+    np.testing.assert_allclose(path.advance(np.r_[0, 0, 0, 0, 0, 0, 1.0], 10.3, 11.0),
+                               [0, 0, 0, 0, 0, 0, 1.0], atol=1e-12)
+
+
+def test_gate_stops_refining_at_the_committed_capture_time():
+    g = gate(**{"capture.refine_window": 0.3, "capture.refine_period": 0.1})
+    g.on_search_result(30.0, cp())
+    g.on_trajectory(30.5, 40.0, 41)
+    assert isinstance(g.on_estimate(43.9, 43.9, 1e-3, 1e-5), SearchWindow)
+    # after t_f the window would start past the committed opportunity: no search
+    assert g.on_estimate(44.05, 44.05, 1e-3, 1e-5) is None

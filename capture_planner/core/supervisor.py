@@ -85,6 +85,7 @@ import numpy as np
 from .capture import CaptureStatus
 from .config import Scenario
 from .planning import PlanRequest
+from .rotations import quat_conjugate, quat_multiply, quat_normalize
 from .world import JointTrajectoryCommand
 
 
@@ -273,6 +274,64 @@ class _Active:
     plan_times: np.ndarray
 
 
+class PlannedBasePath:
+    """The base pose the commanded reference implies over time, from the planned base poses of
+    the trajectories sent to the arm: trajectory k is in force from its start until the start of
+    the next one (a later trajectory replaces the rest of the earlier ones, as the arm's
+    controller does).  Before the first trajectory and after the end of the last one the base is
+    taken as still (the arm at rest, zero momentum).
+
+    ``advance(pose, t1, t2)`` moves a measured base pose from ``t1`` to ``t2`` [s, sim time] by
+    the planned change over that interval: planar ``[x, y, yaw]`` rows add; free-root
+    ``[x, y, z, qx, qy, qz, qw]`` rows add the position change and compose the body-frame
+    rotation increments.  A replan's initial base pose thus matches the joint reference it starts
+    from, even when the latest base measurement is older than the trajectory in force."""
+
+    def __init__(self) -> None:
+        self._segments: list[_Active] = []
+
+    def clear(self) -> None:
+        self._segments.clear()
+
+    def add(self, active: _Active) -> None:
+        start = active.trajectory.start
+        self._segments = [s for s in self._segments if s.trajectory.start < start][-8:]
+        if active.base_pose is not None and len(active.plan_times) == len(active.base_pose) \
+                and len(active.plan_times) >= 2:
+            self._segments.append(active)
+        else:  # no planned base path: the reference from here on is unknown, assume still
+            self._segments = []
+
+    @staticmethod
+    def _sample(seg: _Active, t: float) -> np.ndarray:
+        """Planned base pose of one trajectory at absolute time t (clamped to its knots)."""
+        s = float(np.clip(t - seg.trajectory.start, seg.plan_times[0], seg.plan_times[-1]))
+        rows = seg.base_pose
+        assert rows is not None
+        out = np.array([np.interp(s, seg.plan_times, rows[:, j]) for j in range(rows.shape[1])])
+        if rows.shape[1] == 7:
+            out[3:] = quat_normalize(out[3:])  # normalised linear interpolation of dense knots
+        return out
+
+    def advance(self, pose: np.ndarray, t1: float, t2: float) -> np.ndarray:
+        pose = np.asarray(pose, float).copy()
+        segs = self._segments
+        for k, seg in enumerate(segs):
+            begin = seg.trajectory.start
+            end = segs[k + 1].trajectory.start if k + 1 < len(segs) else math.inf
+            a, b = max(t1, begin), min(t2, end)
+            if b <= a or seg.base_pose is None or seg.base_pose.shape[1] != pose.size:
+                continue
+            pa, pb = self._sample(seg, a), self._sample(seg, b)
+            if pose.size == 7:
+                pose[:3] += pb[:3] - pa[:3]
+                pose[3:] = quat_normalize(quat_multiply(pose[3:], quat_multiply(
+                    quat_conjugate(pa[3:]), pb[3:])))
+            else:
+                pose += pb - pa
+        return pose
+
+
 @dataclass
 class _Pending:
     request_id: int
@@ -338,6 +397,7 @@ class Supervisor:
         self._late = 0
         self._last_replan_request = -math.inf
         self._requested_with: Prediction | None = None
+        self._base_path = PlannedBasePath()
 
     # ------------------------------------------------------------------------------ queries
     @property
@@ -565,14 +625,11 @@ class Supervisor:
             th_now, dth_now, _ = a.trajectory.sample(now_t)
             theta = self.joints.positions + (theta - th_now)
             dtheta = self.joints.velocities + (dtheta - dth_now)
-        pose = None if self.base is None else self.base.pose.copy()
-        if pose is not None and a.base_pose is not None and pose.size == 3 \
-                and a.base_pose.shape[1] == 3 and len(a.plan_times) == len(a.base_pose):
-            # planar: the measured base pose now plus the planned change until the start
-            s_now = np.clip(self.base.stamp - a.trajectory.start, 0.0, a.plan_times[-1])
-            s_start = np.clip(start - a.trajectory.start, 0.0, a.plan_times[-1])
-            planned = [np.interp(x, a.plan_times, a.base_pose[:, 2]) for x in (s_now, s_start)]
-            pose[2] += planned[1] - planned[0]
+        pose = None
+        if self.base is not None:
+            # The measured base pose plus the planned change from its stamp to the start, along
+            # the reference in force over that interval (which may span several trajectories).
+            pose = self._base_path.advance(self.base.pose, self.base.stamp, start)
         return theta, dtheta, pose
 
     def _maybe_replan(self, now: float) -> list[Action]:
@@ -605,6 +662,7 @@ class Supervisor:
         self.active = _Active(traj, traj.end, np.asarray(p.prediction.grasp_position, float),
                               base if base is not None and base.ndim == 2 else None,
                               np.asarray(traj.times, float))
+        self._base_path.add(self.active)
         self.planned_for = p.prediction
         self.hold_reason = None
         self.plans_published += 1
@@ -665,6 +723,7 @@ class Supervisor:
         self.phase = Phase.HOLDING
         self.hold_reason = reason
         self.active = None
+        self._base_path.clear()
         self.planned_for = None
         out: list[Action] = [Status(Level.ERROR, StatusCode.HOLDING, f"holding: {detail}",
                                     {"reason": reason.value})]
@@ -754,6 +813,8 @@ class PredictionGate:
         self._last_search = stamp
         if committed:
             assert self.committed_t_f is not None
+            if stamp >= self.committed_t_f:
+                return None  # the committed capture time has come: nothing left to refine
             t_ref = stamp
             lo = max(self.committed_t_f - self.refine_window, stamp + 1e-3) - t_ref
             hi = self.committed_t_f + self.refine_window - t_ref
