@@ -21,6 +21,7 @@ from capture_msgs_py import (
     TOPICS,
     clock_to_msg,
     diagnostics,
+    hold_trajectory_to_msg,
     odometry_from_msg,
     odometry_to_msg,
     time_to_seconds,
@@ -211,6 +212,11 @@ def test_holds_after_commit(harness: Harness) -> None:
     dg = harness.last_diag()
     assert dg["level"] == diagnostics.ERROR and dg["values"]["code"] == StatusCode.INCONSISTENT
     assert harness.node.publish_count == 2 and len(harness.predictions) == 2
+    # the planner's hold command (zero stamp: start now, JTC's convention) cancels the commitment
+    # and is not a bad input
+    harness.plan_pub.publish(hold_trajectory_to_msg(["joint1", "joint2"], [0.5, 0.7]))
+    assert wait_for(lambda: harness.node.committed_start is None, 5.0)
+    assert harness.last_diag()["values"]["code"] != StatusCode.BAD_INPUT
 
 
 def test_unreachable_and_degenerate_publish_no_prediction_nan(harness: Harness) -> None:

@@ -211,11 +211,14 @@ class CaptureTime(Node):
     def _on_trajectory(self, msg: JointTrajectory) -> None:
         """A capture plan commits the prediction at its start; a one-point hold trajectory (the
         planner's answer when no feasible plan exists) cancels the commitment."""
-        if not self._stamp_ok(PLANNER_TRAJECTORY, msg.header.stamp, trajectory=True):
+        now = self._now()
+        start = time_to_seconds(msg.header.stamp)
+        if start == 0.0:
+            start = now  # zero stamp: start now (the JTC convention; the hold command uses it)
+        elif not self._stamp_ok(PLANNER_TRAJECTORY, msg.header.stamp, trajectory=True):
             return
         with self._lock:
-            self.gate.on_trajectory(self._now(), time_to_seconds(msg.header.stamp),
-                                    len(msg.points))
+            self.gate.on_trajectory(now, start, len(msg.points))
 
     @property
     def committed_start(self) -> float | None:
