@@ -520,3 +520,21 @@ def test_gate_stops_refining_at_the_committed_capture_time():
     assert isinstance(g.on_estimate(43.9, 43.9, 1e-3, 1e-5), SearchWindow)
     # after t_f the window would start past the committed opportunity: no search
     assert g.on_estimate(44.05, 44.05, 1e-3, 1e-5) is None
+
+
+def test_first_plan_close_to_its_start_is_flown_when_a_retry_would_not_fit():
+    """Ready with less than a quarter of a long allowance left, but before its start minus the
+    delivery margin: planned again only if a later start still fits before t_f."""
+    sup = make(**{"planner.start_delay": 4.0})
+    with_joints(sup, 36.0)
+    req = only(sup.on_prediction(36.0, pred(36.0, t_f=44.0)), RequestPlan)
+    assert req.start == pytest.approx(40.0)
+    # 0.4 s before the start (< 1/4 of the 4 s allowance): a retry would start at 43.6 + 4 s
+    out = answer(sup, req, 39.6)
+    assert only(out, PublishTrajectory) and sup.phase is Phase.SCHEDULED
+    # the same with time for a retry: planned again with a later start
+    sup = make(**{"planner.start_delay": 2.0})
+    with_joints(sup, 38.0)
+    req = only(sup.on_prediction(38.0, pred(38.0, t_f=48.0)), RequestPlan)
+    out = answer(sup, req, req.start - 0.4)
+    assert StatusCode.PLAN_LATE in codes(out) and only(out, RequestPlan).start > req.start

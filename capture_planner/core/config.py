@@ -280,8 +280,10 @@ SCHEMA: tuple[Param, ...] = (
     Param("planner.latency_factor", "double", 1.5, "Latency allowance: a plan starts at least this "
           "many times the last measured planning latency after the request.", check=_positive),
     Param("planner.delivery_margin", "double", 0.05, "A plan ready less than this before its own "
-          "start [s, sim time] (or a quarter of the allowance, the larger) is late and replanned "
-          "with a later start.", check=_non_negative),
+          "start [s, sim time] is late (a replan is dropped, a first plan is planned again with a "
+          "later start); one ready with less than a quarter of its allowance left is late too, "
+          "unless it is a first plan and a later start would leave less than "
+          "planner.min_horizon.", check=_non_negative),
     Param("planner.max_late_attempts", "int", 3, "Late plans in a row before the planner holds "
           "the arm.", check=_positive),
     Param("planner.plan_timeout", "double", 60.0, "A plan request not answered within this is "

@@ -513,7 +513,12 @@ class Supervisor:
             self.latency = latency
         self.latencies.append(latency)
         allowance = p.start - p.issued
-        if now >= p.start - max(self.delivery_margin, 0.25 * allowance):
+        if now >= p.start - self.delivery_margin:
+            return self._late_plan(now, p)
+        if now >= p.start - 0.25 * allowance and (p.replan or self._retry_fits(now, p)):
+            # Ready, but with less than a quarter of the allowance left for the delivery: a first
+            # plan is planned again with a later start only if that start still leaves
+            # planner.min_horizon before t_f (else this one, still before its start, is flown).
             return self._late_plan(now, p)
         self._late = 0
         return self._publish(now, p, plan, traj)
@@ -685,6 +690,11 @@ class Supervisor:
                 _moved(p.prediction, self.latest, self.t_f_tolerance, self.replan_tolerance):
             out += self._request(now, self.latest, replan=False)
         return out
+
+    def _retry_fits(self, now: float, p: _Pending) -> bool:
+        """Whether a first plan requested now would still leave planner.min_horizon."""
+        pred = self.latest or p.prediction
+        return pred.t_f - max(self.t0, now + self.allowance(False)) >= self.min_horizon
 
     def _late_plan(self, now: float, p: _Pending) -> list[Action]:
         text = f"plan late by {now - p.start:.3f} s (sim) for its start {p.start:.3f} s"
