@@ -44,6 +44,8 @@
       reach_margin: 0.005        # the paper's grasp point [2.22, 1.0] lies 1.99 m from joint 1 (reach 2.0 m)
       search_ahead: 10.0         # search from 10 s before t0 (earlier estimates only for the record)
     planner:
+      clearance: 0.0            # the paper's target is a grasp point on a display box (target.half_size):
+                                # no body to keep clear of (the servicer scenario checks one)
       intervals: 20             # 0.1 mm tip accuracy (bench/bench_planner.py)
       tolerance: 1.0e-6
       max_iterations: 150

@@ -126,11 +126,7 @@ def attacked(tmp_path_factory: pytest.TempPathFactory):
         attacker = Attacker(ctx)
         try:
             bag = tmp_path_factory.mktemp("attack") / "attacked.mcap"
-            # Open loop after t0 (no replanning during the approach): this test is about the
-            # attacks; with replanning, closed-loop runs in the ROS suite on a loaded 2-core machine
-            # missed by 3-7 cm in a few runs (not yet understood; test_suite keeps replanning on).
-            result = run_suite(CONFIG, bag, domain_id=DOMAIN, timeout=240.0, quiet=True,
-                               extra_ros_args=["--ros-args", "-p", "planner.replan:=false"])
+            result = run_suite(CONFIG, bag, domain_id=DOMAIN, timeout=240.0, quiet=True)
         finally:
             attacker.close()
         yield result, attacker

@@ -27,7 +27,8 @@ def small(path: Path, **kw):
 
 @pytest.fixture(scope="module")
 def free_planner():
-    cp = CapturePlanner(small(PAPER_FREE))
+    # the paper's file turns the clearance check off (no target body); these tests need it on
+    cp = CapturePlanner(small(PAPER_FREE, **{"planner.clearance": 0.05}))
     yield cp
     cp.close()
 

@@ -17,6 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .dynamics import FreeFloatingDynamics
+from .rotations import quat_to_rot
+from .target import TargetProperties, TargetState, propagate
 
 
 @dataclass(frozen=True)
@@ -106,3 +108,25 @@ def check_clearance(dyn: FreeFloatingDynamics, t: np.ndarray, q: np.ndarray,
         if dist[j] < best[0]:
             best = (float(dist[j]), float(t[k]), int(owner[j]))
     return ClearanceResult(bool(best[0] >= clearance), best[0], best[1], best[2])
+
+
+def target_path_before_capture(props: TargetProperties, t_f: float, grasp_position: np.ndarray,
+                               grasp_velocity: np.ndarray, orientation: np.ndarray,
+                               angular_velocity: np.ndarray, start: float,
+                               rows: int = 41) -> np.ndarray:
+    """The target over [start, t_f] from its predicted state at t_f, as the rows
+    [t (s from start), x, y, z, qx, qy, qz, qw] that ``check_clearance`` takes.
+
+    At t_f the grasp point a (``props.grasp_point``, body frame) is at ``grasp_position`` with
+    ``grasp_velocity`` (world, m and m/s), the target attitude is ``orientation`` (Ft -> F0) and
+    its angular velocity ``angular_velocity`` (world, rad/s); so the COM is r_g - R a, its
+    velocity v_g - w x (R a), and the torque-free motion (Eq. 7) is propagated back to ``start``."""
+    R = quat_to_rot(np.asarray(orientation, float))
+    w_world = np.asarray(angular_velocity, float)
+    arm = R @ np.asarray(props.grasp_point, float)
+    state = TargetState(np.asarray(grasp_position, float) - arm, np.asarray(orientation, float),
+                        np.asarray(grasp_velocity, float) - np.cross(w_world, arm), R.T @ w_world)
+    horizon = max(float(t_f) - float(start), 0.0)
+    back = np.linspace(-horizon, 0.0, max(int(rows), 2))
+    traj = propagate(state, props, back)
+    return np.column_stack([back + horizon, traj.position, traj.orientation])

@@ -34,6 +34,7 @@ from .dynamics import FreeFloatingDynamics, dynamics_from_scenario
 from .estimator import EstimatorSettings, TargetEstimate, TargetEstimator, quat_exp
 from .numeric import FastFunction
 from .planning import CapturePlanner
+from .rotations import quat_to_rot
 from .supervisor import (
     BaseState,
     Hold,
@@ -286,7 +287,9 @@ class HeadlessRunner:
                     queue += sup.on_prediction(now, Prediction(
                         stamp, float(p.t_f), np.asarray(p.grasp_position, float),
                         np.asarray(p.grasp_velocity, float),
-                        np.asarray(p.target_orientation, float), float(p.cos_beta)))
+                        np.asarray(p.target_orientation, float), float(p.cos_beta),
+                        quat_to_rot(np.asarray(p.target_orientation, float))
+                        @ np.asarray(p.target_angular_velocity, float)))  # body -> world
                 elif isinstance(a, RequestPlan):
                     if latest_estimate is not None:
                         planned_estimate = (latest_estimate, a.t_f)

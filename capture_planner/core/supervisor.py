@@ -83,9 +83,11 @@ from typing import Any
 import numpy as np
 
 from .capture import CaptureStatus
+from .collision import target_path_before_capture
 from .config import Scenario
 from .planning import PlanRequest
 from .rotations import quat_conjugate, quat_multiply, quat_normalize
+from .target import TargetProperties
 from .world import JointTrajectoryCommand
 
 
@@ -165,7 +167,8 @@ class PlanOutcome(StrEnum):
 class Prediction:
     """A capture prediction: computed at ``stamp`` [s] (estimate time; a node uses its receive
     time), capture time ``t_f`` [s], grasp point position / velocity at t_f in world [m, m/s],
-    target attitude at t_f [qx, qy, qz, qw], cos beta (Eq. 8)."""
+    target attitude at t_f [qx, qy, qz, qw], cos beta (Eq. 8), target angular velocity at t_f in
+    world [rad/s] (with the attitude: the target's path before t_f for the clearance check)."""
 
     stamp: float
     t_f: float
@@ -173,11 +176,14 @@ class Prediction:
     grasp_velocity: np.ndarray
     grasp_orientation: np.ndarray | None = None
     cos_beta: float = math.nan
+    target_angular_velocity: np.ndarray | None = None  # at t_f, world [rad/s]
 
     def finite(self) -> bool:
         arrays = [self.grasp_position, self.grasp_velocity]
         if self.grasp_orientation is not None:
             arrays.append(self.grasp_orientation)
+        if self.target_angular_velocity is not None:
+            arrays.append(self.target_angular_velocity)
         return math.isfinite(self.stamp) and math.isfinite(self.t_f) and all(
             np.all(np.isfinite(np.asarray(a, float))) for a in arrays)
 
@@ -380,6 +386,9 @@ class Supervisor:
         self.freeze = float(s["planner.freeze_before_capture"])
         self.replan_samples = int(s["planner.replan_samples"])
         self.replan_from = str(s["planner.replan_from"])
+        # the clearance check needs the target's path before t_f (planner.clearance > 0)
+        self.target_props = TargetProperties.from_scenario(s) \
+            if float(s["planner.clearance"]) > 0 else None
         self.phase = Phase.WAITING
         self.joints: JointState | None = None
         self.base: BaseState | None = None
@@ -602,11 +611,18 @@ class Supervisor:
             pose0 = None if self.base is None else self.base.pose.copy()
             samples = None
         theta0 = np.clip(theta0, self.lower, self.upper)
+        path = None
+        if self.target_props is not None and pred.grasp_orientation is not None \
+                and pred.target_angular_velocity is not None:
+            path = target_path_before_capture(
+                self.target_props, pred.t_f, pred.grasp_position, pred.grasp_velocity,
+                pred.grasp_orientation, pred.target_angular_velocity, start)
         request = PlanRequest(theta0=theta0, grasp_position=np.asarray(pred.grasp_position, float),
                               horizon=float(horizon), base_pose0=pose0,
                               grasp_velocity=np.asarray(pred.grasp_velocity, float),
                               cos_beta=float(pred.cos_beta), theta_dot0=dtheta0,
-                              grasp_orientation=pred.grasp_orientation, samples=samples)
+                              grasp_orientation=pred.grasp_orientation, samples=samples,
+                              target_path=path)
         self._next_id += 1
         self.pending = _Pending(self._next_id, now, start, pred.t_f, pred, replan)
         self._requested_with = pred

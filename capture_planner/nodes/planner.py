@@ -244,7 +244,8 @@ class Planner(Node):
         # The message is stamped with t_f: its receive time is when it was computed.
         self._call(lambda now: self.supervisor.on_prediction(now, sv.Prediction(
             now, t_f, np.asarray(od.position, float), np.asarray(od.linear, float),
-            np.asarray(od.quaternion, float))))
+            np.asarray(od.quaternion, float), target_angular_velocity=np.asarray(od.angular,
+                                                                                 float))))
 
     def _tick(self) -> None:
         if self.supervisor is not None and self._ready.done():
