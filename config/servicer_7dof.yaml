@@ -30,5 +30,7 @@
       sigma_initial: [0.02, 0.02, 0.02]
       sigma_final: [0.02, 0.02, 0.02]
     sim:
+      observation_time: 30.0    # 600 measurements at 20 Hz before t0: the 3-D tumble's rate and the
+                                # grasp point 0.6 m off the COM need them (3 s left 0.3 m of sigma)
       kp: [60.0, 60.0, 40.0, 40.0, 20.0, 10.0, 5.0]
       kd: [20.0, 20.0, 12.0, 12.0, 6.0, 3.0, 1.5]
