@@ -26,7 +26,11 @@ def serialize_exact(msg: Any) -> bytes:
     """CDR bytes of ``msg`` (with the 4-byte encapsulation header), exactly as on the wire."""
     data = serialize_message(msg)
     msg_type = type(msg)
-    lo, hi = 4, len(data)  # data[:hi] parses; find the smallest such prefix
+    # Most messages have no surplus: one byte less does not parse (a cheap, quiet check; the
+    # bisection's deeper cuts make the type support print to stderr, and cost ~20 parses).
+    if len(data) <= 4 or not _parses(data[:-1], msg_type):
+        return data
+    lo, hi = 4, len(data) - 1  # data[:hi] parses; find the smallest such prefix
     if _parses(data[:lo], msg_type):
         return data[:lo]
     while hi - lo > 1:

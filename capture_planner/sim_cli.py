@@ -1,11 +1,14 @@
 """``capture-sim``: the closed loop without ROS (``core.loop``), in sim time, deterministic per seed.
 
-    capture-sim --config FILE [--seed S] [--replan | --no-replan] [--output run.json]
+    capture-sim --config FILE [--seed S] [--replan | --no-replan] [--bag B] [--output run.json]
     capture-sim --config FILE --campaign DIR --run K [--bag B] [--output run.json]
 
 The second form replays run K of a campaign (``capture-campaign``) exactly: the campaign's seed for
 that run, its dispersed scenario values and its model mismatch (true world only), and says whether
-the numbers equal the run's row in ``DIR/results.parquet``.
+the numbers equal the run's row in ``DIR/results.parquet``.  ``--bag B`` records the run as an MCAP
+bag with the node suite's topics, types and QoS in sim time (``capture_planner.headless_bag``):
+``capture-report B [--animate]`` and ``capture-replay B`` read it as a suite's bag; recording does
+not change the numbers.
 
 Runs the world, sensor, estimator, capture-time search, supervisor and planner of the node suite in
 one process as fast as the machine allows, prints the outcome and writes it as JSON (keys of
@@ -21,7 +24,9 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
+from .bag.errors import BagError
 from .core.config import ConfigError, load_scenario
 
 
@@ -38,7 +43,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--campaign", default=None, metavar="DIR",
                    help="replay a run of this campaign directory (with --run)")
     p.add_argument("--run", type=int, default=None, metavar="K", help="the campaign run to replay")
-    p.add_argument("--bag", default=None, help="record the replayed run to this bag")
+    p.add_argument("--bag", default=None, metavar="B",
+                   help="record the run as an MCAP bag (the suite's topics, sim time)")
     return p
 
 
@@ -67,8 +73,17 @@ def main(argv: list[str] | None = None) -> int:
     else:
         mismatch = 0
         seed = int(scenario["sim.seed"]) if args.seed is None else args.seed
+        try:
+            recorder = _recorder(args.bag)
+        except (BagError, OSError) as exc:
+            print(f"capture-sim: error: {exc}", file=sys.stderr)
+            return 2
         with HeadlessRunner(scenario) as runner:
-            result = runner.run(seed, replan=args.replan)
+            try:
+                result = runner.run(seed, replan=args.replan, observer=recorder)
+            except (BagError, OSError) as exc:
+                print(f"capture-sim: error: recording {args.bag} failed: {exc}", file=sys.stderr)
+                return 2
     if result.status == RunStatus.ERROR:
         print(f"capture-sim: error: {result.reason}", file=sys.stderr)
     print(f"{result.status}: miss {result.miss_distance * 1000:.2f} mm, relative speed "
@@ -76,6 +91,8 @@ def main(argv: list[str] | None = None) -> int:
           f" max base attitude change {result.max_base_attitude_change:.4f} rad, peak torque "
           f"{result.peak_torque:.3f} N m, {result.replans} replans, grasp sigma "
           f"{result.grasp_sigma * 1000:.2f} mm, {result.wall_s:.1f} s wall")
+    if args.bag:
+        print(f"bag: {args.bag}")
     if args.output:
         try:
             Path(args.output).write_text(json.dumps(result.to_dict(), indent=2) + "\n")
@@ -83,6 +100,15 @@ def main(argv: list[str] | None = None) -> int:
             print(f"capture-sim: error: cannot write {args.output}: {exc}", file=sys.stderr)
             return 2
     return 0 if result.captured and not mismatch else 1
+
+
+def _recorder(bag: str | None) -> Any:
+    """The bag recorder of ``--bag`` (None without it)."""
+    if bag is None:
+        return None
+    from .headless_bag import HeadlessBagRecorder
+
+    return HeadlessBagRecorder(bag)
 
 
 def _replay_campaign_run(args: argparse.Namespace) -> tuple[object, int] | int:
@@ -100,10 +126,7 @@ def _replay_campaign_run(args: argparse.Namespace) -> tuple[object, int] | int:
         return 2
     try:
         result, columns = replay_run(args.campaign, args.run, config=args.config, bag=args.bag)
-    except (CampaignError, ConfigError, ValueError, OSError) as exc:
-        print(f"capture-sim: error: {exc}", file=sys.stderr)
-        return 2
-    except NotImplementedError as exc:  # e.g. bag recording of a headless run
+    except (CampaignError, ConfigError, ValueError, OSError, BagError) as exc:
         print(f"capture-sim: error: {exc}", file=sys.stderr)
         return 2
     row = campaign_row(args.campaign, args.run)

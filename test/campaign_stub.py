@@ -26,7 +26,7 @@ class StubRunner:
                 fh.write(f"{os.getpid()}\n")
 
     def run(self, seed: int, *, scenario: Any = None, truth_overrides: Any = None,
-            replan: Any = None, bag: Any = None) -> RunResult:
+            replan: Any = None, observer: Any = None) -> RunResult:
         t = time.perf_counter()
         time.sleep(float(os.environ.get("CAMPAIGN_STUB_DELAY", "0.05")))
         s = scenario or self.scenario
@@ -35,12 +35,15 @@ class StubRunner:
         miss = abs(float(rng.normal(0.0, 0.006))) + 0.2 * latency + 0.001 * abs(
             s["target.angular_velocity"][2] - 0.541) * 100
         captured = miss <= s["sim.capture_tolerance"]
-        return RunResult(seed=seed, captured=captured, status="captured" if captured else "missed",
+        result = RunResult(seed=seed, captured=captured, status="captured" if captured else "missed",
                           miss_distance=miss, relative_speed=0.27, cos_beta=0.999, t_f=4.0,
                           max_base_attitude_change=0.27 + float(rng.normal(0, 0.01)),
                           peak_torque=3.0, replans=int(rng.integers(0, 3)), plan_latency_s=0.3,
                           wall_s=time.perf_counter() - t,
                           reason="" if captured else f"missed by {miss:.4f} m")
+        if observer is not None:  # no world to record: the observer only closes
+            observer.on_finish(result, None)
+        return result
 
     def close(self) -> None:
         pass

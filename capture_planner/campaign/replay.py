@@ -1,6 +1,7 @@
 """Replay one run of a campaign exactly: the same nominal scenario, seed and dispersed values as
 the campaign's worker used (from the campaign directory's manifest and dispersion copy), in this
-process, optionally recording its bag."""
+process, optionally recording its bag (``capture_planner.headless_bag``: the suite's topics in sim
+time, the campaign and run in the bag's metadata)."""
 
 from __future__ import annotations
 
@@ -34,7 +35,8 @@ def campaign_job(directory: str | Path, run: int, config: str | Path | None = No
 
 def replay_run(directory: str | Path, run: int, config: str | Path | None = None,
                bag: str | Path | None = None) -> tuple[Any, dict[str, Any]]:
-    """Run ``run`` again; returns (the loop's RunResult, its metric columns)."""
+    """Run ``run`` again (recorded to ``bag`` if given); returns (the loop's RunResult, its metric
+    columns)."""
     job = campaign_job(directory, run, config)
     runner = _import(job.runner)(job.nominal)
     try:
@@ -44,7 +46,11 @@ def replay_run(directory: str | Path, run: int, config: str | Path | None = None
         kwargs: dict[str, Any] = {"scenario": scenario,
                                   "truth_overrides": dict(s.truth_overrides) or None}
         if bag is not None:
-            kwargs["bag"] = bag
+            from capture_planner.headless_bag import HeadlessBagRecorder
+
+            kwargs["observer"] = HeadlessBagRecorder(bag, extra_metadata={
+                "campaign": str(Path(directory).resolve()), "campaign_id": job.campaign_id,
+                "campaign_run": str(run)})
         result = runner.run(s.seed, **kwargs)
     finally:
         runner.close()

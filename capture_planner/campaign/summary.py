@@ -55,9 +55,16 @@ def dispersed_columns(names: list[str]) -> list[str]:
     return [n for n in names if n not in fixed]
 
 
+#: Where the replay commands of the report record their bags (inside the campaign directory).
+REPLAY_BAGS = "bags"
+
+
 def replay_command(config: str, directory: Path, run: int) -> str:
+    """The command that replays run ``run`` and records its bag (``DIR/bags/run_<k>.mcap``)."""
+    bag = Path(directory) / REPLAY_BAGS / f"run_{run}.mcap"
     return " ".join(["capture-sim", "--config", shlex.quote(config), "--campaign",
-                     shlex.quote(str(directory)), "--run", str(run)])
+                     shlex.quote(str(directory)), "--run", str(run), "--bag",
+                     shlex.quote(str(bag))])
 
 
 def worst_runs(rows: list[dict[str, Any]], n: int = WORST_RUNS) -> list[dict[str, Any]]:

@@ -11,7 +11,10 @@ plan request is answered ``sim.planning_latency`` (a replan ``sim.replan_latency
 later: planning latency is modelled, not measured, so a run is deterministic for its seed.
 
 ``HeadlessRunner`` builds the planner once and runs many seeds (a campaign worker);
-``run_headless`` is one runner for one run.
+``run_headless`` is one runner for one run.  A ``RunObserver`` passed to ``run`` sees the run's
+core states with their sim stamps as the loop produces them (what the node suite publishes at
+that instant); ``capture_planner.headless_bag`` records them as a bag.  Observing never changes
+a run: observers only read.
 """
 
 from __future__ import annotations
@@ -23,21 +26,22 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import StrEnum
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .capture import CaptureSettings, find_capture_time
+from .capture import CapturePrediction, CaptureSettings, find_capture_time
 from .config import Scenario
 from .dynamics import FreeFloatingDynamics, dynamics_from_scenario
 from .estimator import EstimatorSettings, TargetEstimate, TargetEstimator, quat_exp
 from .numeric import FastFunction
+from .plan import Plan
 from .planning import CapturePlanner
 from .rotations import quat_to_rot
 from .supervisor import (
     BaseState,
     Hold,
+    HoldReason,
     JointState,
     Phase,
     PlanOutcome,
@@ -96,6 +100,59 @@ class RunResult:
                 v = None
             out[f.name] = v
         return out
+
+
+class Component(StrEnum):
+    """The part of the loop a status comes from (each is one node of the ROS suite)."""
+
+    ESTIMATOR = "estimator"        # target_estimator
+    CAPTURE_TIME = "capture_time"  # capture_time (PredictionGate + find_capture_time)
+    PLANNER = "planner"            # planner (Supervisor + CapturePlanner)
+    WORLD = "world"                # dynamics_sim (CaptureWorld)
+
+
+class RunObserver:
+    """Watches one headless run (``HeadlessRunner.run(..., observer=...)``).
+
+    Each method receives core states stamped in sim time ``t`` [s] at the instant the loop
+    produces them; the defaults do nothing, so an observer overrides what it needs.  Observers
+    must only read what they are given (the world above all): a run's numbers are the same with
+    and without one.  An exception raised here ends the run (it is not a result of the run)."""
+
+    def on_start(self, world: CaptureWorld, nominal: Scenario, seed: int,
+                 replan: bool | None) -> None:
+        """Before the first step; ``world`` at t = 0, ``nominal`` the scenario the loop plans
+        with (the world may differ: model mismatch)."""
+
+    def on_step(self, world: CaptureWorld) -> None:
+        """After every control period (``world.t`` is the new time)."""
+
+    def on_measurement(self, t: float, position: np.ndarray, orientation: np.ndarray,
+                       covariance: np.ndarray) -> None:
+        """A target pose measurement (world, m; quaternion [x, y, z, w]; 6x6 covariance)."""
+
+    def on_estimate(self, t: float, estimate: TargetEstimate) -> None:
+        """The target estimate handed to the capture-time search (at ``estimator.publish_rate``)."""
+
+    def on_prediction(self, t: float, prediction: CapturePrediction) -> None:
+        """A capture prediction the gate publishes (new, moved or refined)."""
+
+    def on_trajectory(self, t: float, trajectory: JointTrajectoryCommand, plan: Plan | None,
+                      rejected: str | None) -> None:
+        """A trajectory the supervisor publishes, the plan it came from, and why the world
+        rejected it (None: accepted)."""
+
+    def on_hold(self, t: float, hold: Hold) -> None:
+        """The supervisor holds the arm (no feasible plan)."""
+
+    def on_status(self, t: float, component: Component, status: Status, *,
+                  phase: Phase | None = None, hold_reason: HoldReason | None = None,
+                  prediction: CapturePrediction | None = None) -> None:
+        """A status of ``component``; the planner's with the supervisor's phase (and hold
+        reason), the capture-time search's with the prediction it is about."""
+
+    def on_finish(self, result: RunResult, world: CaptureWorld | None) -> None:
+        """The run's result (``world`` None when it could not be built)."""
 
 
 #: Scenario keys the planner compiles in (or reads at build): a change rebuilds it.
@@ -189,29 +246,33 @@ class HeadlessRunner:
     # ---------------------------------------------------------------------------- run
     def run(self, seed: int, *, scenario: Scenario | None = None,
             truth_overrides: Mapping[str, Any] | None = None, replan: bool | None = None,
-            bag: str | Path | None = None) -> RunResult:
+            observer: RunObserver | None = None) -> RunResult:
         """One closed-loop run with sensor-noise seed ``seed``; ``scenario`` (default: the
         runner's), ``truth_overrides`` (scenario keys applied to the simulated world only),
-        ``replan`` (default ``planner.replan``).  Never raises for a bad run: the status says."""
-        if bag is not None:
-            raise NotImplementedError("bag recording of a headless run is not implemented; "
-                                      "record the ROS suite (capture-suite --bag) instead")
+        ``replan`` (default ``planner.replan``), ``observer`` (sees the run as it goes, e.g.
+        ``capture_planner.headless_bag.HeadlessBagRecorder``).  Never raises for a bad run: the
+        status says (an observer's own exception does end it)."""
         wall = time.perf_counter()
         nominal = scenario or self.scenario
+        obs = observer if observer is not None else RunObserver()
+        self._world = None
         try:
             truth = nominal.with_overrides(**dict(truth_overrides)) if truth_overrides \
                 else nominal
-            return self._run(int(seed), nominal, truth, replan, wall)
+            result = self._run(int(seed), nominal, truth, replan, wall, obs)
         except (ValueError, FloatingPointError, TrajectoryError) as exc:
-            return RunResult(int(seed), False, RunStatus.ERROR.value, math.nan, math.nan, math.nan,
-                             math.nan, math.nan, math.nan, 0, math.nan,
-                             time.perf_counter() - wall, reason=f"{type(exc).__name__}: {exc}")
+            result = RunResult(int(seed), False, RunStatus.ERROR.value, math.nan, math.nan,
+                               math.nan, math.nan, math.nan, math.nan, 0, math.nan,
+                               time.perf_counter() - wall, reason=f"{type(exc).__name__}: {exc}")
+        obs.on_finish(result, self._world)
+        return result
 
     def _run(self, seed: int, nominal: Scenario, truth: Scenario, replan: bool | None,
-             wall: float) -> RunResult:
+             wall: float, obs: RunObserver) -> RunResult:
         planner = self._planner_for(nominal)
         dyn = planner.dyn
         world = CaptureWorld(truth, self._dynamics_for(truth), rng_seed=seed)
+        self._world = world
         model = dyn.model
         props = TargetProperties.from_scenario(nominal)
         estimator = TargetEstimator(props, EstimatorSettings.from_scenario(nominal))
@@ -234,7 +295,17 @@ class HeadlessRunner:
         last_est: float | None = None
         latest_estimate: TargetEstimate | None = None
         planned_estimate: tuple[TargetEstimate, float] | None = None
+        last_plan: Plan | None = None
         reason = ""
+
+        def report(component: Component, st: Status,
+                   prediction: CapturePrediction | None = None) -> None:
+            self.events.append((world.t, st.code.value, st.message))
+            if component is Component.PLANNER:
+                obs.on_status(world.t, component, st, phase=sup.phase,
+                              hold_reason=sup.hold_reason)
+            else:
+                obs.on_status(world.t, component, st, prediction=prediction)
 
         def reachable(q: np.ndarray, margin: float) -> Any:
             from .kinematics import reachable_predicate
@@ -273,23 +344,26 @@ class HeadlessRunner:
                                           reachable=reachable(q, margin))
             return pred
 
-        def handle(actions: list[Any]) -> None:
-            nonlocal planned_estimate
-            queue = list(actions)
+        def handle(actions: list[Any], component: Component = Component.PLANNER,
+                   searched: CapturePrediction | None = None) -> None:
+            nonlocal planned_estimate, last_plan
+            queue = [(component, a) for a in actions]
             while queue:
-                a = queue.pop(0)
+                source, a = queue.pop(0)
                 now = world.t
                 if isinstance(a, Status):
-                    self.events.append((now, a.code.value, a.message))
+                    report(source, a, searched if source is Component.CAPTURE_TIME else None)
                 elif isinstance(a, PublishPrediction):
                     p = a.prediction
+                    obs.on_prediction(now, p)
                     stamp = latest_estimate.stamp if latest_estimate is not None else now
-                    queue += sup.on_prediction(now, Prediction(
+                    answer = sup.on_prediction(now, Prediction(
                         stamp, float(p.t_f), np.asarray(p.grasp_position, float),
                         np.asarray(p.grasp_velocity, float),
                         np.asarray(p.target_orientation, float), float(p.cos_beta),
                         quat_to_rot(np.asarray(p.target_orientation, float))
                         @ np.asarray(p.target_angular_velocity, float)))  # body -> world
+                    queue += [(Component.PLANNER, b) for b in answer]
                 elif isinstance(a, RequestPlan):
                     if latest_estimate is not None:
                         planned_estimate = (latest_estimate, a.t_f)
@@ -302,24 +376,31 @@ class HeadlessRunner:
                                          f"{type(exc).__name__}: {exc}")
                     answers.append((now + (latency_replan if a.replan else latency_first), res))
                 elif isinstance(a, PublishTrajectory):
+                    rejected = None
                     try:
                         world.command(a.trajectory)
                         gate.on_trajectory(now, a.trajectory.start, len(a.trajectory.times))
                     except TrajectoryError as exc:
-                        self.events.append((now, "trajectory_rejected", str(exc)))
+                        rejected = str(exc)
+                        self.events.append((now, "trajectory_rejected", rejected))
+                    obs.on_trajectory(now, a.trajectory, last_plan, rejected)
                 elif isinstance(a, Hold):
+                    obs.on_hold(now, a)
                     k = len(a.positions)
                     world.command(JointTrajectoryCommand(now, np.zeros(1), a.positions[None, :],
                                                          np.zeros((1, k)), np.zeros((1, k))))
                     gate.on_trajectory(now, now, 1)
 
         nbq = model.base_nq
+        obs.on_start(world, nominal, seed, replan)
         while world.t < t_end and world.outcome is None:
             world.step()
             now = world.t
+            obs.on_step(world)
             if now >= next_meas - 1e-9:
                 measurement = world.measure_target()  # None: lost (sensor.dropout)
                 if measurement is not None:
+                    obs.on_measurement(now, *measurement)
                     estimator.update(now, *measurement)
                 next_meas += meas_period
                 est = estimator.estimate()
@@ -327,17 +408,21 @@ class HeadlessRunner:
                                         - 1e-9):
                     last_est = est.stamp
                     latest_estimate = est
+                    obs.on_estimate(now, est)
                     decision = gate.on_estimate(now, est.stamp, float(np.max(est.position_std)),
                                                 float(np.max(est.angular_velocity_std)))
                     if isinstance(decision, Status):
-                        self.events.append((now, decision.code.value, decision.message))
+                        report(Component.CAPTURE_TIME, decision)
                     elif decision is not None:
-                        handle(gate.on_search_result(now, search(est, decision, world.q.copy())))
+                        pred = search(est, decision, world.q.copy())
+                        handle(gate.on_search_result(now, pred), Component.CAPTURE_TIME, pred)
             handle(sup.on_joint_state(now, JointState(now, world.theta.copy(),
                                                       world.dtheta.copy())))
             handle(sup.on_base_state(now, BaseState(now, world.q[:nbq].copy())))
             while answers and answers[0][0] <= now + 1e-12:
                 _, res = answers.pop(0)
+                if res.plan is not None:
+                    last_plan = res.plan
                 handle(sup.on_plan_result(now, res))
             handle(sup.tick(now))
             if sup.phase is Phase.TIMED_OUT:

@@ -1,0 +1,396 @@
+"""Record a headless run (``core.loop``) as the ROS suite's recorder would: one rosbag2-layout MCAP
+bag with the suite's topics, types, QoS metadata and rates, stamped in sim time.
+
+``HeadlessBagRecorder`` is a ``core.loop.RunObserver``: the loop hands it the core states at the
+sim time the node suite publishes them, and it converts them with the ``capture_msgs_py``
+conversions the nodes use, serialises them exactly as on the wire (``serialize_exact``) and writes
+them with the bag writer the recorder node uses (``capture_planner.bag.BagWriter``), so
+``capture-report``, ``capture-report --animate``, ``capture-replay`` and ``rosbags`` read the bag as
+they read a suite's.  Every topic of the registry (``capture_msgs_py.topics.TOPICS``) is in the
+bag, by its root-namespace name:
+
+* the simulator's, every ``state_rate`` [Hz, sim time] (the ``dynamics_sim`` node's
+  ``publish_rate``, 10 Hz) from t = 0: ``/clock``, ``/joint_states``, ``/base/odom``,
+  ``/end_effector/pose``, ``/base/reaction_wrench``, ``/target/truth``; ``/target/measurement`` at
+  ``sim.sensor_rate``; ``/visualization/scene`` (the truth scene at ``viz.scene_rate``; the
+  planner's predicted grasp and planned tip path when they change); ``/robot_description`` once;
+* ``/target/state`` at ``estimator.publish_rate``, ``/capture/prediction`` and
+  ``/planner/trajectory`` when the loop publishes them;
+* ``/diagnostics``: each component's status under its node's name (``dynamics_sim``,
+  ``target_estimator``, ``capture_time``, ``planner``) with the typed values the nodes publish
+  (``code``, ``phase``, ``reason``, the simulator's capture report with ``outcome`` and the capture
+  metrics), when it changes and every ``heartbeat_s`` of sim time, as the nodes' heartbeats do.
+
+The bag's metadata holds the scenario the loop planned with (record ``capture_planner.scenario``,
+as the recorder writes it) and the run (record ``capture_planner.headless_run``: seed, replanning,
+the true world's overrides, and at the end the run's result as JSON).  Log and publish times are
+sim time [ns]; the bag ends at the capture (the suite records a second more).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from std_msgs.msg import String
+
+from capture_msgs_py import (
+    TOPICS,
+    clock_to_msg,
+    controller_trajectory_to_msg,
+    diagnostics,
+    hold_trajectory_to_msg,
+    joint_state_to_msg,
+    odometry_to_msg,
+    pose_stamped_to_msg,
+    pose_with_covariance_to_msg,
+    quaternion_to_rotation_matrix,
+    seconds_to_ns,
+    serialize_exact,
+    wrench_stamped_to_msg,
+    yaw_to_quaternion,
+)
+from capture_msgs_py.frames import BASE_LINK, GRASP_POINT, TARGET, WORLD
+from capture_msgs_py.qos import qos_to_dict
+from capture_msgs_py.scene import scene_to_msg
+from capture_msgs_py.status import CODE, OUTCOME, PHASE, REASON, RunStatus, SimCode
+from capture_msgs_py.topics import (
+    BASE_ODOM,
+    BASE_REACTION_WRENCH,
+    CAPTURE_PREDICTION,
+    CLOCK,
+    DIAGNOSTICS,
+    END_EFFECTOR_POSE,
+    JOINT_STATES,
+    PLANNER_TRAJECTORY,
+    ROBOT_DESCRIPTION,
+    SCENE,
+    TARGET_MEASUREMENT,
+    TARGET_STATE,
+    TARGET_TRUTH,
+)
+from capture_planner.bag import DEFAULT_CHUNK_SIZE, BagWriter
+from capture_planner.core.capture import CapturePrediction
+from capture_planner.core.config import Scenario
+from capture_planner.core.estimator import TargetEstimate
+from capture_planner.core.loop import Component, RunObserver, RunResult
+from capture_planner.core.plan import Plan
+from capture_planner.core.supervisor import Hold, HoldReason, Phase, Status, StatusCode
+from capture_planner.core.target import quat_to_rot, rot_to_quat
+from capture_planner.core.world import CaptureWorld, JointTrajectoryCommand
+from capture_planner.viz.bagmodel import SCENARIO_METADATA, scenario_metadata
+from capture_planner.viz.scene import PlanScene, TruthScene
+
+#: Metadata record of the headless run (seed, replanning, truth overrides, result).
+RUN_METADATA = "capture_planner.headless_run"
+#: Rate of the simulator's state topics and /clock [Hz, sim time]: the ``dynamics_sim`` node's
+#: ``publish_rate`` parameter default, which the suite runs with.
+STATE_RATE = 10.0
+#: Period of the nodes' status heartbeats [s] (``nodes.common.DiagnosticsPublisher``; wall clock
+#: there, sim time here).
+HEARTBEAT_S = 1.0
+
+#: Node name and diagnostic task of each component, as the suite's nodes name their statuses.
+NODE_TASKS: dict[Component, tuple[str, str]] = {
+    Component.WORLD: ("dynamics_sim", "simulation"),
+    Component.ESTIMATOR: ("target_estimator", "target estimation"),
+    Component.CAPTURE_TIME: ("capture_time", "capture time prediction"),
+    Component.PLANNER: ("planner", "planning"),
+}
+
+
+def _finite(v: Any) -> Any:
+    """Diagnostic values as the nodes publish them: non-finite floats as text."""
+    return str(v) if isinstance(v, float) and not math.isfinite(v) else v
+
+
+class HeadlessBagRecorder(RunObserver):
+    """Write one headless run to ``path`` (see module docstring).
+
+    ``state_rate`` [Hz, sim time]: the simulator's state topics; ``heartbeat_s`` [s, sim time]:
+    status republishing; ``chunk_size``/``compression`` as ``BagWriter``.  The bag is closed when
+    the run finishes (``on_finish``) or by :meth:`close`.  ``extra_metadata`` adds key-values to the
+    run record (e.g. the campaign and run a replay comes from)."""
+
+    def __init__(self, path: str | Path, *, state_rate: float = STATE_RATE,
+                 heartbeat_s: float = HEARTBEAT_S, chunk_size: int = DEFAULT_CHUNK_SIZE,
+                 compression: str = "zstd",
+                 extra_metadata: Mapping[str, Any] | None = None) -> None:
+        if not state_rate > 0:
+            raise ValueError(f"state_rate must be > 0 Hz, got {state_rate}")
+        self.path = Path(path)
+        self.state_rate = float(state_rate)
+        self.heartbeat_s = float(heartbeat_s)
+        self.extra_metadata = {str(k): str(v) for k, v in (extra_metadata or {}).items()}
+        self._bag = BagWriter(self.path, chunk_size=chunk_size, compression=compression)
+        for name, spec in TOPICS.items():  # every registry topic, as the recorder lists them
+            self._bag.add_topic(name, spec.type_name, [qos_to_dict(spec.qos)])
+        self._statuses: dict[Component, Any] = {}
+        self._next_beat = 0.0
+        self._steps = 0
+        self._steps_per_state = 1
+        self._next_scene = -math.inf
+        self._scene_period: float | None = None
+        self._truth_scene: TruthScene | None = None
+        self._plan_scene: PlanScene | None = None
+        self._accepted = self._rejected = 0
+        self._grasp: tuple[np.ndarray, np.ndarray] | None = None
+        self._path: np.ndarray | None = None
+        self.result: RunResult | None = None
+
+    # ------------------------------------------------------------------ writing
+    def _write(self, topic: str, msg: Any, t: float) -> None:
+        ns = seconds_to_ns(max(float(t), 0.0))
+        self._bag.write(topic, serialize_exact(msg), ns, ns)
+
+    def _status(self, t: float, component: Component, level: int, message: str,
+                values: Mapping[str, Any]) -> None:
+        """Record ``component``'s status and publish it now (stamped ``t``)."""
+        node, task = NODE_TASKS[component]
+        st = diagnostics.make_status(diagnostics.status_name(node, task), level, message,
+                                     {k: _finite(v) for k, v in values.items()},
+                                     hardware_id=f"/{node}")
+        self._statuses[component] = st
+        self._write(DIAGNOSTICS, diagnostics.make_array(t, [st]), t)
+
+    def _heartbeat(self, t: float) -> None:
+        if self.heartbeat_s <= 0 or t < self._next_beat - 1e-9:
+            return
+        self._next_beat = t + self.heartbeat_s
+        for st in list(self._statuses.values()):
+            self._write(DIAGNOSTICS, diagnostics.make_array(t, [st]), t)
+
+    # ------------------------------------------------------------------ observer
+    def on_start(self, world: CaptureWorld, nominal: Scenario, seed: int,
+                 replan: bool | None) -> None:
+        self.world_scenario = world.scenario
+        self.nominal = nominal
+        self.joint_names = list(world.model.joint_names)
+        self.command_interface = str(nominal["planner.command_interface"])
+        self._bag.add_metadata(SCENARIO_METADATA, scenario_metadata(nominal))
+        overrides = {k: v for k, v in world.scenario.values.items()
+                     if repr(nominal.values.get(k)) != repr(v)}
+        self._bag.add_metadata(RUN_METADATA, {
+            "seed": str(seed), "replan": "default" if replan is None else str(bool(replan)).lower(),
+            "truth_overrides": json.dumps(overrides, default=_json_default),
+            **self.extra_metadata})
+        self._steps_per_state = max(1, round(1.0 / (self.state_rate * world.dt)))
+        rate = float(world.scenario["viz.scene_rate"])
+        self._scene_period = 1.0 / rate if rate > 0 else None
+        self._truth_scene = TruthScene(world.scenario, world.dyn) if self._scene_period else None
+        self._plan_scene = PlanScene(nominal, world.model.planar) if self._scene_period else None
+        urdf = world.scenario.resolve_path(world.scenario["scenario.urdf"])
+        self._write(ROBOT_DESCRIPTION, String(data=urdf.read_text()), 0.0)
+        self._status(0.0, Component.WORLD, diagnostics.OK, "stepping", {CODE: SimCode.STEPPING})
+        self._status(0.0, Component.ESTIMATOR, diagnostics.WARN, "waiting for measurements", {})
+        self._publish_state(world)  # the t = 0 state and clock first, as the simulator does
+
+    def on_step(self, world: CaptureWorld) -> None:
+        self._steps += 1
+        if self._steps % self._steps_per_state == 0:
+            self._publish_state(world)
+
+    def _publish_state(self, world: CaptureWorld) -> None:
+        """The simulator node's state topics for ``world`` now (``dynamics_sim._publish``)."""
+        t = world.t
+        m = world.model
+        self._write(CLOCK, clock_to_msg(t), t)
+        self._write(JOINT_STATES, joint_state_to_msg(t, self.joint_names, world.theta,
+                                                     world.dtheta, world.tau), t)
+        q, v = world.q, world.v
+        if m.planar:
+            pos, quat = np.array([q[0], q[1], 0.0]), yaw_to_quaternion(q[2])
+            lin, ang = np.array([v[0], v[1], 0.0]), np.array([0.0, 0.0, v[2]])
+        else:
+            pos, quat, lin, ang = q[0:3], q[3:7] / np.linalg.norm(q[3:7]), v[0:3], v[3:6]
+        self._write(BASE_ODOM, odometry_to_msg(t, WORLD, BASE_LINK, pos, quat, lin, ang,
+                                               twist_in_world=True), t)
+        R_e, r_e, _, _ = world.end_effector()
+        self._write(END_EFFECTOR_POSE, pose_stamped_to_msg(t, WORLD, r_e, rot_to_quat(R_e)), t)
+        w = world.reaction_wrench()
+        force, torque = (np.r_[w[0], w[1], 0.0], np.r_[0.0, 0.0, w[2]]) if m.planar \
+            else (w[:3], w[3:])
+        R0 = quaternion_to_rotation_matrix(quat)  # base_link -> world
+        self._write(BASE_REACTION_WRENCH, wrench_stamped_to_msg(t, BASE_LINK, R0.T @ force,
+                                                                R0.T @ torque), t)
+        tgt = world.target
+        lin_body = world.target_orientation_matrix().T @ tgt.velocity  # REP 105: twist in target
+        self._write(TARGET_TRUTH, odometry_to_msg(t, WORLD, TARGET, tgt.position, tgt.orientation,
+                                                  lin_body, tgt.angular_velocity), t)
+        if self._truth_scene is not None and t >= self._next_scene - 1e-9:
+            self._next_scene = t + self._scene_period
+            prims = self._truth_scene.build(world.q[:m.base_nq], world.theta, tgt.position,
+                                            tgt.orientation, trail=t >= world.t0 - 1e-9)
+            self._write(SCENE, scene_to_msg(prims, t), t)
+        self._heartbeat(t)
+
+    def on_measurement(self, t: float, position: np.ndarray, orientation: np.ndarray,
+                       covariance: np.ndarray) -> None:
+        self._write(TARGET_MEASUREMENT, pose_with_covariance_to_msg(t, WORLD, position,
+                                                                    orientation, covariance), t)
+
+    def on_estimate(self, t: float, estimate: TargetEstimate) -> None:
+        """``/target/state`` as ``target_estimator`` publishes it (twist in the target frame)."""
+        s = estimate.state
+        r = quat_to_rot(s.orientation)
+        pose_cov, twist_cov = estimate.pose_covariance(), estimate.twist_covariance()
+        values = np.r_[s.position, s.orientation, s.velocity, s.angular_velocity,
+                       pose_cov.ravel(), twist_cov.ravel()]
+        if not np.all(np.isfinite(values)):
+            self._status(t, Component.ESTIMATOR, diagnostics.ERROR,
+                         "internal: non-finite estimate not published", {})
+            return
+        self._write(TARGET_STATE, odometry_to_msg(estimate.stamp, WORLD, TARGET, s.position,
+                                                  s.orientation, r.T @ s.velocity,
+                                                  s.angular_velocity, pose_cov, twist_cov), t)
+        level = diagnostics.OK if estimate.converged else diagnostics.WARN
+        previous = self._statuses.get(Component.ESTIMATOR)
+        if previous is None or diagnostics.level_of(previous) != level:
+            self._status(t, Component.ESTIMATOR, level,
+                         "converged" if estimate.converged else "converging", {
+                             "position_std": float(np.max(estimate.position_std)),
+                             "velocity_std": float(np.max(estimate.velocity_std)),
+                             "attitude_std": float(np.max(estimate.attitude_std)),
+                             "angular_velocity_std": float(np.max(estimate.angular_velocity_std)),
+                             "converged": bool(estimate.converged), "stamp": estimate.stamp})
+
+    def on_prediction(self, t: float, prediction: CapturePrediction) -> None:
+        """``/capture/prediction`` as ``capture_time`` publishes it (stamp t_f, grasp point
+        frame, twist in the target axes) and the planner's predicted-grasp scene."""
+        rot = quat_to_rot(prediction.target_orientation)
+        self._write(CAPTURE_PREDICTION, odometry_to_msg(
+            prediction.t_f, WORLD, GRASP_POINT, prediction.grasp_position,
+            prediction.target_orientation, rot.T @ prediction.grasp_velocity,
+            prediction.target_angular_velocity), t)
+        self._grasp = (np.asarray(prediction.grasp_position, float),
+                       np.asarray(prediction.target_orientation, float))
+        self._plan_scene_now(t, prediction.t_f)
+
+    def _plan_scene_now(self, t: float, stamp: float) -> None:
+        if self._plan_scene is None or (self._grasp is None and self._path is None):
+            return
+        grasp = self._grasp or (None, None)
+        prims = self._plan_scene.build(grasp[0], grasp[1], self._path)
+        if prims:
+            self._write(SCENE, scene_to_msg(prims, stamp), t)
+
+    def on_trajectory(self, t: float, trajectory: JointTrajectoryCommand, plan: Plan | None,
+                      rejected: str | None) -> None:
+        """``/planner/trajectory`` as the planner publishes it for its command interface, the
+        planned tip path on the scene, and the simulator's tracking (or rejection) status."""
+        tr = trajectory
+        acc = tr.accelerations if tr.accelerations is not None else np.zeros_like(tr.velocities)
+        self._write(PLANNER_TRAJECTORY, controller_trajectory_to_msg(
+            self.joint_names, tr.start, t, tr.times, tr.positions, tr.velocities, acc,
+            tr.efforts, self.command_interface), t)
+        if plan is not None:
+            self._path = np.asarray(plan.end_effector, float)
+            self._plan_scene_now(t, tr.start)
+        if rejected is None:
+            self._accepted += 1
+            self._status(t, Component.WORLD, diagnostics.OK, "tracking trajectory", {
+                "start": tr.start, "end": tr.end, "accepted": self._accepted,
+                CODE: SimCode.TRACKING})
+        else:
+            self._rejected += 1
+            self._status(t, Component.WORLD, diagnostics.ERROR, f"trajectory rejected: {rejected}",
+                         {"rejected": self._rejected, "stamp_verdict": "",
+                          CODE: SimCode.TRAJECTORY_REJECTED})
+
+    def on_hold(self, t: float, hold: Hold) -> None:
+        """The planner's hold command (a one-point trajectory)."""
+        self._write(PLANNER_TRAJECTORY, hold_trajectory_to_msg(
+            self.joint_names, hold.positions, self.command_interface), t)
+
+    def on_status(self, t: float, component: Component, status: Status, *,
+                  phase: Phase | None = None, hold_reason: HoldReason | None = None,
+                  prediction: CapturePrediction | None = None) -> None:
+        """A loop status with the values its node adds (``planner._status``,
+        ``capture_time._emit``)."""
+        values = dict(status.values)
+        text = status.message
+        level = int(status.level)
+        if component is Component.CAPTURE_TIME and prediction is not None:
+            g = np.asarray(prediction.grasp_position, float)
+            values = {"t_f": float(prediction.t_f), "beta": float(prediction.beta),
+                      "cos_beta": float(prediction.cos_beta),
+                      "status": str(prediction.status.value), "feasible": bool(prediction.feasible),
+                      "grasp_x": float(g[0]), "grasp_y": float(g[1]), "grasp_z": float(g[2]),
+                      "reason": prediction.reason, **values}
+        values[CODE] = status.code.value
+        if phase is not None:
+            values[PHASE] = phase.value
+        if hold_reason is not None:
+            values[REASON] = hold_reason.value
+        if status.code is StatusCode.HOLDING:
+            text = "no feasible plan: " + status.message.removeprefix("holding: ")
+        self._status(t, component, level, text, values)
+
+    def on_finish(self, result: RunResult, world: CaptureWorld | None) -> None:
+        """The simulator's final status (capture report, timeout or divergence), the result in
+        the metadata, and close the bag."""
+        self.result = result
+        try:
+            if world is not None:
+                self._final_status(result, world)
+            self._bag.add_metadata(RUN_METADATA + ".result", {
+                "result": json.dumps(result.to_dict(), default=_json_default)})
+        finally:
+            self.close()
+
+    def _final_status(self, result: RunResult, world: CaptureWorld) -> None:
+        t = world.t
+        o = world.outcome
+        if o is not None:  # dynamics_sim._report_capture
+            outcome = RunStatus.CAPTURED if o.captured else RunStatus.MISSED
+            text = "captured" if o.captured else f"missed by {o.miss_distance * 100:.1f} cm"
+            self._status(t, Component.WORLD, diagnostics.OK if o.captured else diagnostics.ERROR,
+                         text, {
+                             CODE: SimCode.CAPTURE, OUTCOME: outcome.value, "capture_time": o.time,
+                             "miss_distance": o.miss_distance,
+                             "relative_speed": o.relative_speed, "cos_beta": o.cos_beta,
+                             "captured": o.captured,
+                             "max_base_attitude_change": world.log.max_base_attitude_change,
+                             "peak_torque": ",".join(f"{x:.4g}" for x in world.log.peak_torque),
+                             "max_reaction_torque": world.log.max_reaction_torque,
+                             "tip_x": float(o.tip_position[0]), "tip_y": float(o.tip_position[1]),
+                             "tip_z": float(o.tip_position[2]),
+                             "grasp_x": float(o.grasp_position[0]),
+                             "grasp_y": float(o.grasp_position[1]),
+                             "grasp_z": float(o.grasp_position[2])})
+        elif result.status == RunStatus.ERROR.value:
+            self._status(t, Component.WORLD, diagnostics.ERROR, result.reason,
+                         {CODE: SimCode.DIVERGED, OUTCOME: RunStatus.ERROR.value})
+        else:  # the simulator sees a timeout (the planner's status says why: holding or not)
+            self._status(t, Component.WORLD, diagnostics.ERROR, "timeout: no capture", {
+                "sim_time": t, "trajectories": self._accepted, CODE: SimCode.TIMEOUT,
+                OUTCOME: RunStatus.TIMEOUT.value})
+        if self._steps % self._steps_per_state:  # the last state, off the rate's grid
+            self._publish_state(world)
+
+    # ------------------------------------------------------------------ closing
+    @property
+    def message_counts(self) -> dict[str, int]:
+        """Messages written per topic."""
+        return self._bag.message_counts
+
+    def close(self) -> dict[str, int]:
+        """Close the bag (idempotent); per-topic message counts."""
+        return self._bag.close()
+
+
+def _json_default(v: Any) -> Any:
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, (np.floating, np.integer)):
+        return v.item()
+    if isinstance(v, Path):
+        return str(v)
+    return repr(v)
+
+
+__all__ = ["HeadlessBagRecorder", "RUN_METADATA", "STATE_RATE", "HEARTBEAT_S", "NODE_TASKS"]
