@@ -15,6 +15,7 @@ Conventions
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
@@ -50,9 +51,17 @@ def seconds_to_ns(seconds: float) -> int:
     """Seconds (float or int) -> nearest integer nanoseconds, exact (no float multiply error)."""
     if isinstance(seconds, (int, np.integer)):
         return int(seconds) * _NS
-    if not np.isfinite(seconds):
+    x = float(seconds)
+    if not math.isfinite(x):
         raise ValueError(f"time must be finite, got {seconds!r}")
-    return round(Fraction(float(seconds)) * _NS)
+    # The float's exact value n/d (d a power of two) times 1e9, rounded half to even, in integer
+    # arithmetic: what round(Fraction(seconds) * 1e9) gives, several times faster (every message
+    # stamp goes through here).
+    n, d = x.as_integer_ratio()
+    q, r = divmod(n * _NS, d)
+    if 2 * r > d or (2 * r == d and q % 2):
+        q += 1
+    return q
 
 
 def ns_to_seconds(ns: int) -> float:

@@ -13,11 +13,19 @@ process stay in it); ``RunnerCachePlugin`` closes the cached runners when the wo
 Without a scheduler address the campaign starts a ``distributed.LocalCluster``: W worker processes,
 one thread each, every socket on 127.0.0.1 (the dashboard on a random loopback port; its link is
 printed only when asked for).
+
+Code versions: before any run, ``check_worker_code`` compares what every worker runs with the
+client (``code_identity``: this package's version and a SHA-256 of its source, the Python and the
+versions of ``NUMERIC_PACKAGES``) and refuses a campaign with a worker that differs
+(``CodeVersionError``, naming the workers and what differs), since its runs would not replay.
+Each task carries the client's source hash too, so a worker that joins later with other code is
+refused when it takes a run (the campaign stops; ``--resume`` continues once the workers match).
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import importlib
 import json
@@ -42,10 +50,91 @@ DEFAULT_RUNNER = "capture_planner.core.loop:HeadlessRunner"
 # campaign is across runs, one process per run, so the planner solves its samples in-process.
 CAMPAIGN_OVERRIDES: dict[str, Any] = {"planner.workers": 1}
 TASK_RETRIES = 2
+#: Packages (distribution names) whose versions must be the same on the client and every worker:
+#: they compute a run's numbers or carry its tasks and results.
+NUMERIC_PACKAGES = ("capture_planner", "numpy", "scipy", "casadi", "pin", "pyarrow", "dask",
+                    "distributed", "cloudpickle")
+#: The packages whose source the hash covers (what a worker imports to run the loop).
+SOURCE_PACKAGES = ("capture_planner", "capture_msgs_py")
 
 
 class CampaignError(RuntimeError):
     """A campaign cannot start or continue; the message says why."""
+
+
+class CodeVersionError(CampaignError):
+    """A worker runs other code than the client; ``workers`` maps each such worker's address to
+    the differing entries of ``code_identity`` as (client, worker) pairs."""
+
+    def __init__(self, message: str, workers: Mapping[str, Mapping[str, tuple[Any, Any]]]
+                 ) -> None:
+        super().__init__(message)
+        self.workers = {k: dict(v) for k, v in workers.items()}
+
+    def __reduce__(self) -> tuple[Any, ...]:  # raised on a worker, re-raised on the client
+        return (type(self), (str(self), self.workers))
+
+
+# -- code versions ----------------------------------------------------------------------------------
+def source_hash(package_dirs: tuple[Path, ...] | None = None) -> str:
+    """SHA-256 over the relative path and bytes of every ``.py`` file of ``package_dirs`` (default:
+    the installed ``SOURCE_PACKAGES``), in sorted order."""
+    if package_dirs is None:
+        package_dirs = tuple(Path(importlib.import_module(name).__file__).parent
+                             for name in SOURCE_PACKAGES)
+    h = hashlib.sha256()
+    for root in package_dirs:
+        for path in sorted(Path(root).rglob("*.py")):
+            rel = f"{Path(root).name}/{path.relative_to(root).as_posix()}"
+            h.update(rel.encode() + b"\0" + path.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+@functools.cache
+def code_identity() -> dict[str, Any]:
+    """What this process runs a campaign's tasks with: ``source_sha256`` (``source_hash``),
+    ``python`` and the version of each of ``NUMERIC_PACKAGES`` (None when not installed)."""
+    import platform
+    from importlib.metadata import PackageNotFoundError, version
+
+    out: dict[str, Any] = {"source_sha256": source_hash(), "python": platform.python_version()}
+    for name in NUMERIC_PACKAGES:
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def code_differences(expected: Mapping[str, Any], found: Mapping[str, Any]
+                     ) -> dict[str, tuple[Any, Any]]:
+    """Entries of two ``code_identity`` dicts that differ, as (expected, found)."""
+    return {k: (expected.get(k), found.get(k)) for k in sorted(set(expected) | set(found))
+            if expected.get(k) != found.get(k)}
+
+
+def check_worker_code(client: Any, expected: Mapping[str, Any] | None = None) -> int:
+    """Refuse (``CodeVersionError``) when a connected worker runs other code than ``expected``
+    (default: this process's ``code_identity``); returns the number of workers checked.
+
+    ``Client.get_versions(check=True)`` runs first: distributed's own comparison of its packages
+    (it warns; the comparison here is the one that refuses)."""
+    import warnings
+
+    expected = dict(expected if expected is not None else code_identity())
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the differences are reported below, as an error
+        client.get_versions(check=True)
+    found = client.run(code_identity)
+    bad = {addr: d for addr, ident in found.items() if (d := code_differences(expected, ident))}
+    if bad:
+        lines = [f"  {addr}: " + ", ".join(f"{k} {a!r} here, {b!r} there" for k, (a, b) in d.items())
+                 for addr, d in sorted(bad.items())]
+        raise CodeVersionError(
+            f"{len(bad)} of {len(found)} Dask worker(s) run other code than this client; their "
+            "runs would not replay here. Install the same capture_planner (and packages) on "
+            "every worker:\n" + "\n".join(lines), bad)
+    return len(found)
 
 
 # -- the campaign's definition ----------------------------------------------------------------------
@@ -137,6 +226,8 @@ class RunJob:
     runner: str
     nominal: Scenario
     sample: RunSample
+    #: The client's ``source_hash`` ("" to skip the check, e.g. a replay in the same process).
+    source_sha256: str = ""
 
 
 _RUNNERS: dict[tuple[str, str], Any] = {}  # (campaign id, runner) -> runner, per worker process
@@ -207,7 +298,16 @@ def failed_columns(status: str, message: str) -> dict[str, Any]:
 
 
 def execute_run(job: RunJob) -> dict[str, Any]:
-    """Run one campaign run on this worker; never raises for a failing run (row with ERROR)."""
+    """Run one campaign run on this worker; never raises for a failing run (row with ERROR).
+    ``CodeVersionError`` (before running) when this worker's source is not the client's."""
+    if job.source_sha256:
+        mine = code_identity()["source_sha256"]
+        if mine != job.source_sha256:
+            here = _worker_address() or f"pid {os.getpid()}"
+            raise CodeVersionError(
+                f"worker {here} runs other capture_planner source than the client (sha256 "
+                f"{mine[:12]} here, {job.source_sha256[:12]} there)",
+                {here: {"source_sha256": (job.source_sha256, mine)}})
     t_start = time.perf_counter()
     s = job.sample
     row: dict[str, Any] = {"run": s.run, "seed": s.seed, **s.columns}
@@ -221,14 +321,19 @@ def execute_run(job: RunJob) -> dict[str, Any]:
         row["reason"] = str(getattr(result, "reason", "") or "")
     except Exception as exc:  # a failing run is a result (status ERROR), not a lost task
         row.update(failed_columns(error_status(), f"{type(exc).__name__}: {exc}"))
+    row["worker"] = _worker_address()
+    row["task_s"] = time.perf_counter() - t_start
+    return row
+
+
+def _worker_address() -> str:
+    """This Dask worker's address ("" when not on a worker: replays, tests)."""
     try:
         from distributed import get_worker
 
-        row["worker"] = get_worker().address
-    except ValueError:  # not on a Dask worker (replay, tests)
-        row["worker"] = ""
-    row["task_s"] = time.perf_counter() - t_start
-    return row
+        return str(get_worker().address)
+    except ValueError:
+        return ""
 
 
 try:
@@ -319,12 +424,15 @@ def run_campaign(spec: CampaignSpec, directory: str | Path, client: Any, *, resu
     elif (directory / MANIFEST_FILE).exists() and not resume:
         raise CampaignError(f"{directory} already holds a campaign: pass --resume to continue it, "
                             "or choose another --output")
+    code = code_identity()
+    check_worker_code(client, code)  # before anything is written or run
     store = ResultStore(directory, schema, resume=resume)
     write_manifest(directory, spec)
     todo = [k for k in range(spec.runs) if k not in store.done]
     samples = [dispersions.sample(spec.seed, k) for k in todo]  # every value validated up front
     by_run = {s.run: s for s in samples}
-    jobs = [RunJob(spec.campaign_id, spec.runner, nominal, s) for s in samples]
+    jobs = [RunJob(spec.campaign_id, spec.runner, nominal, s, code["source_sha256"])
+            for s in samples]
     already = sum(1 for k in store.done if k < spec.runs)
     captured = sum(1 for k, r in store.rows.items() if k < spec.runs and r["captured"])
     done = already
@@ -349,6 +457,10 @@ def run_campaign(spec: CampaignSpec, directory: str | Path, client: Any, *, resu
                 run = int(fut.key.rsplit("-", 1)[1])
                 try:
                     row = fut.result()
+                except CodeVersionError:  # a worker with other code took it: stop here
+                    with contextlib.suppress(Exception):
+                        client.cancel(futures)
+                    raise
                 except Exception as exc:  # lost after retries (e.g. a run that kills its worker)
                     s = by_run[run]
                     row = {"run": run, "seed": s.seed, **s.columns,
