@@ -2,8 +2,9 @@
 
 Runs the same seed of the scenario alternately without and with a ``HeadlessBagRecorder`` on one
 runner (the planner built once), checks the numbers are the same, and prints the median wall time
-of each, the recording's overhead (ratio) and what the bag holds.  Goal: one paper run (44 s sim)
-<= 10 s wall without the bag; the bag adds little next to it (printed as a ratio).
+of each, the recording's overhead (ratio) and what the bag holds, and the same for the process's
+CPU time (the run is one thread here: on a loaded machine CPU time is the steadier figure).  Goal:
+one paper run (44 s sim) <= 10 s wall without the bag; the bag adds little next to it (ratio).
 
     .venv/bin/python bench/bench_headless_bag.py [--config F] [--seed S] [--repeats 3]
 """
@@ -33,20 +34,23 @@ def main() -> int:
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--repeats", type=int, default=3)
     a = p.parse_args()
-    plain_s, bag_s = [], []
+    plain_s, bag_s, plain_cpu, bag_cpu = [], [], [], []
     with tempfile.TemporaryDirectory() as tmp, HeadlessRunner(load_scenario(a.config)) as runner:
         for i in range(a.repeats):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             plain = runner.run(a.seed)
             plain_s.append(time.perf_counter() - t)
+            plain_cpu.append(time.process_time() - c)
             bag = Path(tmp) / f"run{i}.mcap"
             recorder = HeadlessBagRecorder(bag)
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             recorded = runner.run(a.seed, observer=recorder)
             bag_s.append(time.perf_counter() - t)
+            bag_cpu.append(time.process_time() - c)
             same = {**plain.to_dict(), "wall_s": 0} == {**recorded.to_dict(), "wall_s": 0}
             counts = recorder.message_counts
             print(f"repeat {i + 1}: {plain_s[-1]:.2f} s without, {bag_s[-1]:.2f} s with the bag "
+                  f"(CPU {plain_cpu[-1]:.2f} / {bag_cpu[-1]:.2f} s) "
                   f"({sum(counts.values())} messages, {bag.stat().st_size / 1e6:.2f} MB); "
                   f"same numbers: {same}")
             if not same:
@@ -56,6 +60,9 @@ def main() -> int:
     print(f"median wall: {m_plain:.2f} s without the bag ({m_plain / GOAL_RUN_S:.2f}x the "
           f"{GOAL_RUN_S:.0f} s goal), {m_bag:.2f} s with it; recording costs "
           f"{m_bag - m_plain:+.2f} s = {m_bag / m_plain:.2f}x")
+    c_plain, c_bag = statistics.median(plain_cpu), statistics.median(bag_cpu)
+    print(f"median CPU: {c_plain:.2f} s without the bag, {c_bag:.2f} s with it; recording costs "
+          f"{c_bag - c_plain:+.2f} s = {c_bag / c_plain:.2f}x")
     return 0
 
 

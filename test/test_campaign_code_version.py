@@ -84,10 +84,11 @@ def test_a_task_on_other_code_is_refused_before_it_runs(monkeypatch) -> None:
         sys.path.remove(str(Path(__file__).resolve().parent))
 
 
-@pytest.fixture
-def other_code_cluster(tmp_path):
+@pytest.fixture(scope="module")
+def other_code_cluster(tmp_path_factory):
     """`dask scheduler` and one `dask worker` on 127.0.0.1 whose capture_planner is a modified
     copy of this one."""
+    tmp_path = tmp_path_factory.mktemp("other_code")
     copies = _copy_packages(tmp_path / "other")
     changed = copies[0] / "core" / "loop.py"
     changed.write_text(changed.read_text() + "\n# a worker with other code\n")
@@ -148,3 +149,25 @@ def test_worker_with_other_code_is_refused_before_any_run(other_code_cluster, tm
                    "--scheduler", address, "--output", str(out), "--quiet", "--runner", STUB])
     assert rc == 2 and capsys.readouterr().err.strip()
     assert not out.exists()
+
+
+def test_a_late_worker_with_other_code_stops_the_campaign(other_code_cluster, tmp_path,
+                                                          monkeypatch) -> None:
+    """Without the up-front check (as for a worker that joins after it), the tasks refuse to run
+    on the worker and the campaign stops with the error; no row is written."""
+    from distributed import Client
+
+    import capture_planner.campaign.runner as runner
+
+    monkeypatch.setattr(runner, "check_worker_code", lambda client, expected=None: 0)
+    out = tmp_path / "late"
+    with Client(other_code_cluster, timeout="30s") as client:
+        with pytest.raises(CodeVersionError) as info:
+            run_campaign(_spec(), out, client, progress=False)
+        (worker,) = client.scheduler_info()["workers"]
+    assert set(info.value.workers) == {worker}
+    results = out / "results.parquet"
+    if results.exists():
+        import pyarrow.parquet as pq
+
+        assert pq.read_table(results).num_rows == 0
