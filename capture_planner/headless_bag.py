@@ -330,19 +330,21 @@ class HeadlessBagRecorder(RunObserver):
             text = "no feasible plan: " + status.message.removeprefix("holding: ")
         self._status(t, component, level, text, values)
 
-    def on_finish(self, result: RunResult, world: CaptureWorld | None) -> None:
-        """The simulator's final status (capture report, timeout or divergence), the result in
-        the metadata, and close the bag."""
+    def on_finish(self, result: RunResult, world: CaptureWorld | None,
+                  error: Exception | None = None) -> None:
+        """The simulator's final status (capture report, timeout, divergence or a bad scenario),
+        the result in the metadata, and close the bag."""
         self.result = result
         try:
             if world is not None:
-                self._final_status(result, world)
+                self._final_status(result, world, error)
             self._bag.add_metadata(RUN_METADATA + ".result", {
                 "result": json.dumps(result.to_dict(), default=_json_default)})
         finally:
             self.close()
 
-    def _final_status(self, result: RunResult, world: CaptureWorld) -> None:
+    def _final_status(self, result: RunResult, world: CaptureWorld,
+                      error: Exception | None) -> None:
         t = world.t
         o = world.outcome
         if o is not None:  # dynamics_sim._report_capture
@@ -363,8 +365,10 @@ class HeadlessBagRecorder(RunObserver):
                              "grasp_y": float(o.grasp_position[1]),
                              "grasp_z": float(o.grasp_position[2])})
         elif result.status == RunStatus.ERROR.value:
+            code = SimCode.DIVERGED if isinstance(error, FloatingPointError) \
+                else SimCode.BAD_SCENARIO
             self._status(t, Component.WORLD, diagnostics.ERROR, result.reason,
-                         {CODE: SimCode.DIVERGED, OUTCOME: RunStatus.ERROR.value})
+                         {CODE: code, OUTCOME: RunStatus.ERROR.value})
         else:  # the simulator sees a timeout (the planner's status says why: holding or not)
             self._status(t, Component.WORLD, diagnostics.ERROR, "timeout: no capture", {
                 "sim_time": t, "trajectories": self._accepted, CODE: SimCode.TIMEOUT,

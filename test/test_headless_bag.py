@@ -211,3 +211,24 @@ def test_capture_sim_bag_flag(recorded, tmp_path) -> None:
     # a bag that cannot be created: exit 2 before anything runs
     assert sim_cli.main(["--config", str(cfg), "--bag", str(cfg / "x.mcap")]) == 2
     assert not math.isnan(plain.miss_distance)
+
+
+def test_a_timeout_is_recorded_as_the_simulator_reports_it(tmp_path) -> None:
+    """No capture by sim.timeout: the run's status, and the simulator's typed timeout report as
+    its last status, at the end of the bag."""
+    scenario = load_scenario(PAPER).with_overrides(**{**SHORT, "sim.timeout": 1.0})
+    bag = tmp_path / "timeout.mcap"
+    with HeadlessRunner(scenario) as runner:
+        result = runner.run(SEED, observer=HeadlessBagRecorder(bag))
+    assert result.status == RunStatus.TIMEOUT and not result.captured
+    last = None
+    for _, arr in _messages(bag, "/diagnostics"):
+        for st in arr.status:
+            d = diagnostics.status_to_dict(st)
+            if d["node"] == "dynamics_sim":
+                last = d
+    assert last["values"][CODE] == SimCode.TIMEOUT
+    assert last["values"][OUTCOME] == RunStatus.TIMEOUT.value
+    assert report.metrics(report.read_run(bag)).get("captured") is None  # no capture report
+    stamps = [_stamp(m) for _, m in _messages(bag, "/joint_states")]
+    assert stamps[-1] == pytest.approx(SHORT["sim.observation_time"] + 1.0, abs=1e-6)

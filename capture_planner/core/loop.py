@@ -151,8 +151,10 @@ class RunObserver:
         """A status of ``component``; the planner's with the supervisor's phase (and hold
         reason), the capture-time search's with the prediction it is about."""
 
-    def on_finish(self, result: RunResult, world: CaptureWorld | None) -> None:
-        """The run's result (``world`` None when it could not be built)."""
+    def on_finish(self, result: RunResult, world: CaptureWorld | None,
+                  error: Exception | None = None) -> None:
+        """The run's result (``world`` None when it could not be built; ``error`` what ended a
+        run with status ERROR)."""
 
 
 #: Scenario keys the planner compiles in (or reads at build): a change rebuilds it.
@@ -256,15 +258,17 @@ class HeadlessRunner:
         nominal = scenario or self.scenario
         obs = observer if observer is not None else RunObserver()
         self._world = None
+        error: Exception | None = None
         try:
             truth = nominal.with_overrides(**dict(truth_overrides)) if truth_overrides \
                 else nominal
             result = self._run(int(seed), nominal, truth, replan, wall, obs)
         except (ValueError, FloatingPointError, TrajectoryError) as exc:
+            error = exc
             result = RunResult(int(seed), False, RunStatus.ERROR.value, math.nan, math.nan,
                                math.nan, math.nan, math.nan, math.nan, 0, math.nan,
                                time.perf_counter() - wall, reason=f"{type(exc).__name__}: {exc}")
-        obs.on_finish(result, self._world)
+        obs.on_finish(result, self._world, error)
         return result
 
     def _run(self, seed: int, nominal: Scenario, truth: Scenario, replan: bool | None,
