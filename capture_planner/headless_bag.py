@@ -103,6 +103,17 @@ NODE_TASKS: dict[Component, tuple[str, str]] = {
 }
 
 
+def offered_qos(profile: Any) -> dict[str, Any]:
+    """A publisher's QoS ``profile`` as the recorder writes it in the bag: as DDS discovery reports
+    it (``get_publishers_info_by_topic``), which carries no history or depth (``unknown``, 0) and
+    resolves the system-default liveliness to ``automatic``; the rest as set."""
+    d = qos_to_dict(profile)
+    d.update(history="unknown", depth=0)
+    if d["liveliness"] == "system_default":
+        d["liveliness"] = "automatic"
+    return d
+
+
 def _finite(v: Any) -> Any:
     """Diagnostic values as the nodes publish them: non-finite floats as text."""
     return str(v) if isinstance(v, float) and not math.isfinite(v) else v
@@ -128,7 +139,7 @@ class HeadlessBagRecorder(RunObserver):
         self.extra_metadata = {str(k): str(v) for k, v in (extra_metadata or {}).items()}
         self._bag = BagWriter(self.path, chunk_size=chunk_size, compression=compression)
         for name, spec in TOPICS.items():  # every registry topic, as the recorder lists them
-            self._bag.add_topic(name, spec.type_name, [qos_to_dict(spec.qos)])
+            self._bag.add_topic(name, spec.type_name, [offered_qos(spec.qos)])
         self._statuses: dict[Component, Any] = {}
         self._next_beat = 0.0
         self._steps = 0
@@ -397,4 +408,5 @@ def _json_default(v: Any) -> Any:
     return repr(v)
 
 
-__all__ = ["HeadlessBagRecorder", "RUN_METADATA", "STATE_RATE", "HEARTBEAT_S", "NODE_TASKS"]
+__all__ = ["HeadlessBagRecorder", "RUN_METADATA", "STATE_RATE", "HEARTBEAT_S", "NODE_TASKS",
+           "offered_qos"]

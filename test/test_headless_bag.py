@@ -71,15 +71,28 @@ def test_recording_does_not_change_the_run(recorded) -> None:
     assert _without_wall(plain) == _without_wall(with_bag)
 
 
-def test_every_suite_topic_with_its_type_and_qos(recorded) -> None:
+def test_every_suite_topic_with_its_type_and_qos(recorded, ros_context, wait_for) -> None:
+    """Types as the registry's; the offered QoS as the suite's recorder finds it: what DDS
+    discovery reports for a publisher of the registry profile (asked here of a live graph)."""
+    from rclpy.node import Node
+
     _, result, bag = recorded
     reader = BagReader(bag)
     assert set(reader.topics) == set(TOPICS)
-    for name, spec in TOPICS.items():
-        info = reader.topics[name]
-        assert info.type == spec.type_name, name
-        assert info.offered_qos_profiles == [qos_to_dict(spec.qos)], name
-        assert info.message_count >= 1, name
+    node = Node("qos_probe", context=ros_context)
+    try:
+        for name, spec in TOPICS.items():
+            node.create_publisher(spec.msg_type, name, spec.qos)
+        for name, spec in TOPICS.items():
+            assert wait_for(lambda n=name: node.get_publishers_info_by_topic(n), 10.0), name
+            discovered = [qos_to_dict(i.qos_profile)
+                          for i in node.get_publishers_info_by_topic(name)]
+            info = reader.topics[name]
+            assert info.type == spec.type_name, name
+            assert info.offered_qos_profiles == discovered, name
+            assert info.message_count >= 1, name
+    finally:
+        node.destroy_node()
     meta = reader.metadata()
     assert SCENARIO_METADATA in meta and meta[RUN_METADATA]["seed"] == str(SEED)
     saved = json.loads(meta[RUN_METADATA + ".result"]["result"])
