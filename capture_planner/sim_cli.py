@@ -57,9 +57,7 @@ def main(argv: list[str] | None = None) -> int:
         scenario = load_scenario(args.config)
         from .core.dynamics import dynamics_from_scenario
 
-        if not dynamics_from_scenario(scenario).model.planar:
-            raise ConfigError("only the planar root joint is supported by the planner "
-                              "(scenario.root_joint: planar)")
+        dynamics_from_scenario(scenario)  # the robot model (URDF) is valid before any run
     except (ConfigError, ValueError, OSError) as exc:
         print(f"capture-sim: error: {exc}", file=sys.stderr)
         return 2
