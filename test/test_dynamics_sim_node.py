@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rclpy.lifecycle import TransitionCallbackReturn
 
 from capture_msgs_py import (
     TOPICS,
@@ -65,6 +66,7 @@ def sim_and_probe(ros_context, ros_executor, wait_for):
     from rclpy.node import Node
 
     sim = DynamicsSim(context=ros_context, cli_args=_ros_args())
+    assert sim.trigger_configure() == TransitionCallbackReturn.SUCCESS  # autostart:=false
     assert sim.world is not None
     probe = Probe(Node("probe", context=ros_context))
     ros_executor.add_node(sim)
@@ -99,7 +101,7 @@ def test_tracks_and_conserves_momentum(sim_and_probe, wait_for) -> None:
     msg = trajectory_to_msg(names, 1.5, t, pos, vel, acc, eff)
     probe.traj_pub.publish(msg)
     assert wait_for(lambda: sim.trajectories_accepted == 1, 5.0)
-    sim.start()
+    assert sim.trigger_activate() == TransitionCallbackReturn.SUCCESS  # steps
     assert wait_for(lambda: sim.finished.is_set(), 30.0)
     assert probe.clock and np.all(np.diff(probe.clock) > 0), "sim time must increase"
     # Pair joint states and base odometry by stamp; momentum of every published state ~ 0.
@@ -143,6 +145,6 @@ def test_bad_trajectories_are_rejected(sim_and_probe, wait_for) -> None:
     assert wait_for(lambda: any(st["level"] == diagnostics.ERROR and st["values"].get("code")
                                 == SimCode.TRAJECTORY_REJECTED for st in probe.statuses), 5.0)
     # Still alive: it runs and publishes sim time.
-    sim.start()
+    assert sim.trigger_activate() == TransitionCallbackReturn.SUCCESS  # steps
     n0 = len(probe.clock)
     assert wait_for(lambda: len(probe.clock) > n0 + 10, 10.0)

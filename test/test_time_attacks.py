@@ -136,6 +136,9 @@ class _NoPlanner:
     def __init__(self, *_: Any, **__: Any) -> None:
         pass
 
+    def start(self) -> None:  # the planner node's configure starts it and waits
+        pass
+
     def close(self) -> None:
         pass
 
@@ -175,6 +178,7 @@ def test_simulator_rejects_a_trajectory_starting_in_2038(ctx: Context) -> None:
 
     node = DynamicsSim(context=ctx, parameter_overrides=_overrides(autostart=False))
     try:
+        node.trigger_configure()  # configured, not stepping
         names = node.joint_names
         times = [0.0, 1.0]
         pos, vel, eff = [[0.5, 0.7], [0.6, 0.8]], [[0.0, 0.0]] * 2, [[0.0, 0.0]] * 2

@@ -39,6 +39,16 @@ search is redone with the predicate (slow: ~1 s); a point reachable only without
 ``capture.reach_margin`` is kept with a WARN.  ``"search"`` always uses the predicate in the search;
 ``"none"`` never checks.  The search runs on a worker thread on the latest estimate only (older
 pending estimates are dropped), so the executor never blocks.
+
+Lifecycle (a managed node, ``nodes.common.ManagedNode``; readiness is its state; parameter
+``autostart``, default true, configures and activates it at start-up):
+
+* ``on_configure``: read the scenario, validate the target and the capture settings, build the
+  dynamics (system COM) and the prediction gate, create ``/capture/prediction`` (a lifecycle
+  publisher) and the subscriptions.  A bad scenario: FAILURE, an ERROR status, unconfigured.
+* ``on_activate``: start the search worker thread; ``on_deactivate``: stop it (bounded join),
+  inputs are dropped and nothing is published.
+* ``on_cleanup``: release the gate, the dynamics and the topics; ``on_shutdown``: the same.
 """
 
 from __future__ import annotations
@@ -51,7 +61,6 @@ from typing import Any
 
 import numpy as np
 from nav_msgs.msg import Odometry
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
@@ -86,7 +95,7 @@ from capture_planner.core.target import (
     quat_to_rot,
 )
 from capture_planner.nodes.common import (
-    DiagnosticsPublisher,
+    ManagedNode,
     create_topic_publisher,
     load_node_scenario,
     node_time_policy,
@@ -97,12 +106,19 @@ from capture_planner.nodes.common import (
 NODE_NAME = "capture_time"
 
 
-class CaptureTime(Node):
+class CaptureTime(ManagedNode):
     """Capture-time prediction node (see module docstring).  ``kwargs`` go to ``Node``."""
 
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__(NODE_NAME, **kwargs)
-        self.diag = DiagnosticsPublisher(self, "capture time prediction")
+        super().__init__(NODE_NAME, "capture time prediction", **kwargs)
+        self._worker: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._wake = threading.Event()
+        self.autostart_if_wanted()
+
+    def configure_node(self) -> bool:
+        """Load the scenario, build the gate and the dynamics, create the topics (False: bad
+        scenario)."""
         self.scenario = load_node_scenario(self, self.diag, required=("scenario.urdf",))
         sv = self.scenario
         self.reach_mode = str(scenario_value(sv, "capture.reachability"))
@@ -123,10 +139,10 @@ class CaptureTime(Node):
         self._stop = threading.Event()
         self._idle = threading.Event()
         self._idle.set()
-        self._worker: threading.Thread | None = None
-        self.prediction_pub = create_topic_publisher(self, CAPTURE_PREDICTION)
+        self._worker = None
+        self.prediction_pub = create_topic_publisher(self, CAPTURE_PREDICTION, lifecycle=True)
         if self.scenario is None:
-            return
+            return False
         s = self.scenario
         try:
             self.props = TargetProperties.from_scenario(s)
@@ -140,7 +156,8 @@ class CaptureTime(Node):
             self._status(diagnostics.ERROR, f"bad parameters: {exc}",
                          code=StatusCode.BAD_INPUT.value)
             self.scenario = None
-            return
+            self.config_error = f"bad parameters: {exc}"
+            return False
         self.gate = PredictionGate(s)
         self.reach_window = float(s["capture.reach_window"])
         self.t0_abs = float(s["sim.observation_time"])
@@ -152,11 +169,27 @@ class CaptureTime(Node):
         for topic, cb in ((TARGET_STATE, self._on_state), (JOINT_STATES, self._on_joints),
                           (BASE_ODOM, self._on_base), (PLANNER_TRAJECTORY, self._on_trajectory)):
             t = TOPICS[topic]
-            self.create_subscription(t.msg_type, t.name, cb, t.qos)
-        self._worker = threading.Thread(target=self._run, name="capture_time", daemon=True)
-        self._worker.start()
+            self.create_subscription(t.msg_type, t.name, self.when_active(cb), t.qos)
         self._status(diagnostics.WARN, "waiting for a converged target estimate",
                      code=StatusCode.ESTIMATE_NOT_CONVERGED.value)
+        return True
+
+    def activate_node(self) -> None:
+        """Start the search worker."""
+        self._stop.clear()
+        self._worker = threading.Thread(target=self._run, name="capture_time", daemon=True)
+        self._worker.start()
+
+    def deactivate_node(self) -> None:
+        """Stop the search worker (bounded)."""
+        self.close()
+        self._worker = None
+
+    def release_node(self) -> None:
+        """Cleanup: stop the worker (if still running) and drop what configure built."""
+        self.close()
+        self._worker = None
+        self.scenario = None
 
     # ------------------------------------------------------------------------------- inputs
     def _now(self) -> float:

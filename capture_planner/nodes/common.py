@@ -1,10 +1,32 @@
-"""What every node of the suite shares: scenario parameters, diagnostics publishing, node start-up.
+"""What every node of the suite shares: scenario parameters, diagnostics publishing, the lifecycle
+of a managed node, node start-up.
 
 Every node declares the whole scenario schema (``core.config.SCHEMA``) as ROS parameters with
 descriptions, so one parameter file (``--ros-args --params-file config/paper_table1.yaml``)
 configures the suite; ``scenario_from_parameters`` turns them back into a validated ``Scenario``.
 The URDF path is resolved against the ``config_file`` parameter's folder when given (the entry
 script sets it), else against the package.
+
+Every node of the suite is a managed (``rclpy.lifecycle``) node, :class:`ManagedNode`; readiness is
+its lifecycle state (``lifecycle_msgs/msg/State``), driven over the standard
+``<node>/change_state`` and ``<node>/get_state`` services::
+
+    unconfigured --configure--> inactive --activate--> active
+         ^   (FAILURE: stays       |  ^                  |
+         |    unconfigured)        |  +---deactivate-----+
+         +--------cleanup----------+
+    any primary state --shutdown--> finalized
+
+* construction: declare the parameters (so ``ros2 param`` describes an unconfigured node) and the
+  ``/diagnostics`` publisher (always on: a failed configure is reported there, ``level = ERROR``).
+* configure: read the parameters, load and validate the scenario, build the core objects, create
+  the publishers (lifecycle publishers for the data topics: silent while inactive), subscriptions
+  and timers.  A bad scenario or parameter returns FAILURE with one log line and an ERROR status;
+  everything the attempt created is released, the node stays unconfigured, the process lives.
+* activate: start what runs (timers, threads, stepping, planning); deactivate: stop it (inputs are
+  dropped while inactive); cleanup: release what configure built; shutdown: release everything.
+* ``autostart`` (parameter, default true): a node started alone configures and activates itself at
+  construction; the entry script sets it false and drives the transitions itself.
 """
 
 from __future__ import annotations
@@ -19,6 +41,7 @@ from typing import Any
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
 
 from capture_msgs_py import TOPICS, diagnostics
@@ -28,6 +51,7 @@ from capture_planner.core.time_policy import TIME_POLICY_KEYS, StampCheck, TimeP
 from capture_planner.nodes import announce
 from capture_planner.nodes.parameters import (
     MissingParameterError,
+    declare_node_parameter,
     declare_scenario_parameters,
     parameter_value,
     print_node_help,
@@ -57,11 +81,15 @@ def published_counts(node: Node) -> dict[str, int]:
 
 class _CountingPublisher:
     """A publisher that counts what it publishes (per node and topic): the suite checks the bag
-    against these counts (no message lost)."""
+    against these counts (no message lost).  ``lifecycle``: a lifecycle publisher of a managed
+    node, silent (and not counting) while the node is not active."""
 
-    def __init__(self, node: Node, topic: str) -> None:
+    def __init__(self, node: Node, topic: str, lifecycle: bool = False) -> None:
         spec = TOPICS[topic]
-        self._publisher = node.create_publisher(spec.msg_type, spec.name, spec.qos)
+        if lifecycle and isinstance(node, LifecycleNode):
+            self._publisher = node.create_lifecycle_publisher(spec.msg_type, spec.name, spec.qos)
+        else:
+            self._publisher = node.create_publisher(spec.msg_type, spec.name, spec.qos)
         self._counts: dict[str, int] = node.__dict__.setdefault("_published_counts", {})
         self._topic = self._publisher.topic_name  # resolved in the node's namespace
         self._counts.setdefault(self._topic, 0)
@@ -69,6 +97,8 @@ class _CountingPublisher:
 
     def publish(self, msg: Any) -> None:
         with self._lock:
+            if not getattr(self._publisher, "is_activated", True):
+                return  # a lifecycle publisher of an inactive node drops it
             self._publisher.publish(msg)
             self._counts[self._topic] += 1
 
@@ -80,9 +110,10 @@ class _CountingPublisher:
         return self._publisher.topic_name
 
 
-def create_topic_publisher(node: Node, topic: str) -> _CountingPublisher:
-    """A publisher for a registry topic (type and QoS from ``capture_msgs_py.TOPICS``)."""
-    return _CountingPublisher(node, topic)
+def create_topic_publisher(node: Node, topic: str, lifecycle: bool = False) -> _CountingPublisher:
+    """A publisher for a registry topic (type and QoS from ``capture_msgs_py.TOPICS``);
+    ``lifecycle``: silent while the (managed) node is not active."""
+    return _CountingPublisher(node, topic, lifecycle)
 
 
 class DiagnosticsPublisher:
@@ -120,11 +151,16 @@ class DiagnosticsPublisher:
             self.level, self.message, self.values = level, message, clean
             state = announce.state_of(level, message)
             changed, self._logged_state = state != self._logged_state, state
+        if level >= diagnostics.ERROR and _exits_on_config_error(self.node) and \
+                getattr(self.node, "lifecycle_state", "") in ("unconfigured", "configuring"):
+            return  # the process exits with this error as its one line (spin_node)
         if changed:
             self._announce()
             announce.log_state(self.node, level, message)
 
     def _announce(self) -> None:
+        if getattr(self.node, "lifecycle_state", "") == "unconfigured":
+            return  # what it waits for is known once configured
         if not self._announced:
             self._announced = True
             self.node.get_logger().info(announce.startup_line(self.node))
@@ -160,7 +196,7 @@ def load_node_scenario(node: Node, diag: DiagnosticsPublisher | None = None,
         return scenario_from_parameters(node)
     except ConfigError as exc:
         node.__dict__["config_error"] = str(exc)  # spin_node exits 2 with it
-        if not _PROCESS_EXITS_ON_CONFIG_ERROR:  # else spin_node prints the one line
+        if not _exits_on_config_error(node):  # else spin_node prints the one line
             node.get_logger().error(f"bad parameters: {exc}")
         if diag is not None:
             diag.publish(diagnostics.ERROR, f"bad parameters: {exc}")
@@ -168,7 +204,155 @@ def load_node_scenario(node: Node, diag: DiagnosticsPublisher | None = None,
 
 
 _PROCESS_EXITS_ON_CONFIG_ERROR = False
-"""Set by ``spin_node``: a node process prints its configuration error once and exits 2."""
+"""Set by ``spin_node``: a node process that configures itself (``autostart``) prints its
+configuration error once and exits 2."""
+
+
+def _exits_on_config_error(node: Node) -> bool:
+    """True when ``spin_node`` reports this node's configuration error (one line, exit 2): the
+    node logs nothing itself."""
+    return _PROCESS_EXITS_ON_CONFIG_ERROR and bool(getattr(node, "autostart", False))
+
+
+_ENTITY_KINDS = ("subscriptions", "publishers", "timers", "clients", "services")
+
+
+class ManagedNode(LifecycleNode):
+    """A managed node of the suite (the lifecycle in the module docstring).
+
+    Subclasses declare their parameters in ``__init__`` (after ``super().__init__``), then call
+    :meth:`autostart_if_wanted` last, and implement
+
+    * ``configure_node() -> bool``: read parameters, build, create entities; False (after
+      publishing an ERROR status saying why) when it cannot.  ``MissingParameterError`` and other
+      exceptions become FAILURE with the reason logged and on ``/diagnostics``.
+    * ``activate_node()`` / ``deactivate_node()``: start / stop what runs (optional).
+    * ``release_node()``: stop threads and processes configure started (optional; the entities
+      configure created are destroyed here, by this class).
+
+    ``self.diag`` (the node's ``/diagnostics`` status) exists from construction.  Subscription
+    callbacks wrapped in :meth:`when_active` drop their messages unless the node is active."""
+
+    def __init__(self, node_name: str, task: str, **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        self.diag = DiagnosticsPublisher(self, task)
+        self.config_error: str | None = None
+        self.active = False
+        self.autostart = bool(declare_node_parameter(
+            self, "autostart", True, "Configure and activate at start-up (a node started alone); "
+            "false: wait for the lifecycle transitions (lifecycle_msgs/srv/ChangeState on "
+            "<node>/change_state), as the entry script drives them."))
+        declare_scenario_parameters(self)
+        self._configured: dict[str, list[Any]] = {}
+
+    # -- what subclasses implement -----------------------------------------------------------------
+    def configure_node(self) -> bool:
+        return True
+
+    def activate_node(self) -> None:
+        pass
+
+    def deactivate_node(self) -> None:
+        pass
+
+    def release_node(self) -> None:
+        pass
+
+    # -- helpers -------------------------------------------------------------------------------------
+    def when_active(self, callback: Callable[[Any], None]) -> Callable[[Any], None]:
+        """``callback`` for a subscription: called only while the node is active."""
+
+        def gated(msg: Any) -> None:
+            if self.active:
+                callback(msg)
+
+        return gated
+
+    @property
+    def lifecycle_state(self) -> str:
+        """The current lifecycle state's label (``unconfigured``, ``inactive``, ``active``...)."""
+        return self._state_machine.current_state[1]
+
+    def autostart_if_wanted(self) -> None:
+        """Configure and activate now when ``autostart`` is set (a node started alone)."""
+        if self.autostart and self.trigger_configure() == TransitionCallbackReturn.SUCCESS:
+            self.trigger_activate()
+
+    # -- transitions ---------------------------------------------------------------------------------
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """unconfigured -> inactive: build (FAILURE: stay unconfigured, everything released)."""
+        self.config_error = None
+        before = {kind: list(getattr(self, kind)) for kind in _ENTITY_KINDS}
+        try:
+            ok = self.configure_node()
+            reason = None if ok else (self.config_error or self.diag.message)
+        except Exception as exc:  # MissingParameterError, or a bug: never a traceback
+            reason = str(exc) if isinstance(exc, ConfigError) else f"{type(exc).__name__}: {exc}"
+            self.config_error = reason
+            self.diag.publish(diagnostics.ERROR, f"cannot configure: {reason}")
+        self._configured = {kind: [e for e in getattr(self, kind) if e not in before[kind]]
+                            for kind in _ENTITY_KINDS}
+        if reason is None:
+            return super().on_configure(state)
+        self.config_error = self.config_error or reason
+        if not _exits_on_config_error(self):  # else spin_node prints it as its one line
+            self.get_logger().error(f"configure failed: {' '.join(str(reason).split())[:400]}")
+        self._release()
+        return TransitionCallbackReturn.FAILURE
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """inactive -> active: enable the lifecycle publishers, start what runs."""
+        ret = super().on_activate(state)  # enables the lifecycle publishers
+        if ret != TransitionCallbackReturn.SUCCESS:
+            return ret
+        self.active = True
+        try:
+            self.activate_node()
+        except Exception as exc:
+            self.active = False
+            self.get_logger().error(f"activate failed: {type(exc).__name__}: {exc}")
+            self.diag.publish(diagnostics.ERROR, f"cannot activate: {type(exc).__name__}: {exc}")
+            super().on_deactivate(state)
+            return TransitionCallbackReturn.FAILURE
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """active -> inactive: stop what runs; inputs are dropped from now on."""
+        self.active = False
+        self.deactivate_node()
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """inactive -> unconfigured: release what configure built."""
+        self._release()
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """any primary state -> finalized: stop and release everything."""
+        if self.active:
+            self.active = False
+            self.deactivate_node()
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """A transition raised: release, back to unconfigured."""
+        self.active = False
+        self.get_logger().error(f"lifecycle error from state {state.label}; back to unconfigured")
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _release(self) -> None:
+        try:
+            self.release_node()
+        finally:
+            entities, self._configured = self._configured, {}
+            for kind, items in entities.items():
+                for entity in items:
+                    if kind == "publishers" and entity in self._managed_entities:
+                        self.destroy_lifecycle_publisher(entity)
+                    else:
+                        getattr(self, f"destroy_{kind[:-1]}")(entity)
 
 
 def scenario_value(scenario: Scenario | None, key: str) -> Any:
@@ -210,8 +394,9 @@ def report_stamp(diag: DiagnosticsPublisher, check: StampCheck) -> None:
 def spin_node(make_node: Callable[[], Node], args: list[str] | None = None) -> None:
     """Standard ``main``: ``--help``; check the parameter files (the whole scenario, with the
     bounded YAML reader, before rcl parses them), init, build the node, spin on a multi-threaded
-    executor, clean shutdown on Ctrl-C.  A configuration error (a bad value, or a key the node
-    cannot run without) is one line on stderr and exit code 2."""
+    executor, clean shutdown on Ctrl-C.  A node that configures itself (``autostart``) and cannot
+    (a bad value, or a key the node cannot run without) is one line on stderr and exit code 2;
+    with ``autostart:=false`` a failed configure leaves the node unconfigured and running."""
     from rclpy.exceptions import ParameterException
 
     from capture_planner.core.config import load_scenario
@@ -242,7 +427,7 @@ def spin_node(make_node: Callable[[], Node], args: list[str] | None = None) -> N
             _config_exit(str(exc))
         except (ConfigError, ParameterException) as exc:
             _config_exit(f"bad parameters: {exc}")
-        if getattr(node, "config_error", None):
+        if getattr(node, "config_error", None) and getattr(node, "autostart", True):
             _config_exit(f"bad parameters: {node.config_error}")
         executor = MultiThreadedExecutor(num_threads=2)
         executor.add_node(node)
@@ -251,6 +436,9 @@ def spin_node(make_node: Callable[[], Node], args: list[str] | None = None) -> N
         pass
     finally:
         if node is not None:
+            if isinstance(node, ManagedNode) and node.lifecycle_state in ("unconfigured",
+                                                                          "inactive", "active"):
+                node.trigger_shutdown()  # releases what configure built
             close = getattr(node, "close", None)
             if callable(close):
                 close()
@@ -258,6 +446,6 @@ def spin_node(make_node: Callable[[], Node], args: list[str] | None = None) -> N
         rclpy.try_shutdown()
 
 
-__all__ = ["DiagnosticsPublisher", "create_topic_publisher", "declare_scenario_parameters",
+__all__ = ["DiagnosticsPublisher", "ManagedNode", "create_topic_publisher", "declare_scenario_parameters",
            "load_node_scenario", "msg_topic", "node_time_policy", "params_files", "published_counts",
            "report_stamp", "scenario_from_parameters", "scenario_value", "spin_node"]

@@ -4,6 +4,19 @@ Steps ``core.world.CaptureWorld`` at ``sim.rate`` in sim time, ``sim.real_time_f
 than the wall clock, on its own thread; publishes ``/clock`` and the robot, target and sensor
 topics; tracks ``/planner/trajectory`` (feed-forward efforts + joint PD, saturated); reports the
 capture outcome (miss distance, relative speed, cos beta at contact) on ``/diagnostics``.
+
+Lifecycle (a managed node, ``nodes.common.ManagedNode``; readiness is its state; parameter
+``autostart``, default true, configures and activates it at start-up: a simulator started alone
+steps at once):
+
+* ``on_configure``: read the scenario, build ``CaptureWorld`` (URDF, inertias, initial state),
+  create the state topics and ``/clock`` (lifecycle publishers), the scene and URDF publishers and
+  the ``/planner/trajectory`` subscription.  A bad scenario (missing URDF, non-physical inertia):
+  FAILURE, an ERROR status (``code = bad_scenario``), the node stays unconfigured.
+* ``on_activate``: start the stepping thread (sim time and ``/clock`` advance, from where they
+  stopped); ``on_deactivate``: stop it (bounded join): no stepping, no ``/clock``.  A trajectory
+  received while inactive is accepted (or rejected) as when active and tracked once stepping.
+* ``on_cleanup``: release the world and the topics; ``on_shutdown``: the same, from any state.
 """
 
 from __future__ import annotations
@@ -14,8 +27,6 @@ from typing import Any
 
 import numpy as np
 import rclpy
-from rcl_interfaces.msg import SetParametersResult
-from rclpy.node import Node
 from trajectory_msgs.msg import JointTrajectory
 
 from capture_msgs_py import (
@@ -47,7 +58,7 @@ from capture_planner.core.target import rot_to_quat
 from capture_planner.core.time_policy import StampVerdict
 from capture_planner.core.world import CaptureWorld, TrajectoryError
 from capture_planner.nodes.common import (
-    DiagnosticsPublisher,
+    ManagedNode,
     create_topic_publisher,
     load_node_scenario,
     msg_topic,
@@ -58,62 +69,73 @@ from capture_planner.nodes.parameters import declare_node_parameter, follow_cloc
 from capture_planner.viz.publishers import TruthScenePublisher
 
 
-class DynamicsSim(Node):
+class DynamicsSim(ManagedNode):
     """Simulated free-floating dynamics node (see module docstring).
 
     Parameters: the scenario schema (``sim.*`` above all) plus ``publish_rate`` [Hz sim time] of the
-    state topics and ``autostart`` (start stepping at construction)."""
+    state topics and ``autostart`` (configure and start stepping at construction)."""
 
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__("dynamics_sim", **kwargs)
-        self.diag = DiagnosticsPublisher(self, "simulation")
+        super().__init__("dynamics_sim", "simulation", **kwargs)
         declare_node_parameter(self, "publish_rate", 10.0, "Rate of the state topics and /clock "
                                "[Hz, sim time].", lower=1e-3)
-        declare_node_parameter(self, "autostart", True, "Start stepping at construction; setting "
-                               "it true later starts a waiting simulator.", read_only=False)
         declare_node_parameter(self, "stop_after_capture", 1.0, "Keep simulating this long after "
                                "the capture [s, sim time].", lower=0.0)
-        self.publish_clock = declare_node_parameter(
+        declare_node_parameter(
             self, "publish_clock", True, "Publish /clock (the time source of the suite); false: "
             "follow the /clock of another simulator on the domain (several namespaced suites "
             "share the one global /clock) and step to its time.")
-        self.scenario = load_node_scenario(self, self.diag, required=("scenario.urdf",
-                                                                      "initial.joint_positions"))
-        self.time_policy = node_time_policy(self.scenario)
-        self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.finished = threading.Event()
         self.world: CaptureWorld | None = None
+        self.autostart_if_wanted()
+
+    def configure_node(self) -> bool:
+        """Load the scenario, build the world, create the topics (False: bad scenario)."""
+        self.publish_clock = bool(self.get_parameter("publish_clock").value)
+        self.scenario = load_node_scenario(self, self.diag, required=("scenario.urdf",
+                                                                      "initial.joint_positions"))
+        self.time_policy = node_time_policy(self.scenario)
+        self._lock = threading.Lock()
+        self.finished.clear()
+        self.world = None
         if self.scenario is None:
-            return
+            return False
         try:
             self.world = CaptureWorld(self.scenario)
         except (ValueError, FloatingPointError) as exc:
             self.diag.publish(diagnostics.ERROR, f"cannot build the simulation: {exc}",
                               code=SimCode.BAD_SCENARIO)
-            self.get_logger().error(f"cannot build the simulation: {exc}")
-            return
+            self.config_error = f"cannot build the simulation: {exc}"  # ManagedNode logs it
+            return False
         self.joint_names = self.world.model.joint_names
         topics = (CLOCK, JOINT_STATES, BASE_ODOM, END_EFFECTOR_POSE, BASE_REACTION_WRENCH,
                   TARGET_TRUTH, TARGET_MEASUREMENT)
-        self.pubs = {name: create_topic_publisher(self, name) for name in topics}
+        self.pubs = {name: create_topic_publisher(self, name, lifecycle=True) for name in topics}
         self.scene = TruthScenePublisher(self, self.scenario, self.world.dyn)  # scene + URDF
         spec = TOPICS[PLANNER_TRAJECTORY]
+        # Not gated: a trajectory received while inactive is tracked from the activation on.
         self.create_subscription(spec.msg_type, spec.name, self._on_trajectory, spec.qos)
         self.trajectories_accepted = 0
         self.trajectories_rejected = 0
-        self.add_on_set_parameters_callback(self._on_parameters)
-        if self.get_parameter("autostart").value:
-            self.start()
+        return True
 
-    def _on_parameters(self, params: list) -> SetParametersResult:
-        """Setting ``autostart`` to true starts stepping (the entry script does so once every node
-        and the recorder have discovered each other)."""
-        for p in params:
-            if p.name == "autostart" and p.value is True:
-                self.start()
-        return SetParametersResult(successful=True)
+    def activate_node(self) -> None:
+        """Start stepping (from the world's current time)."""
+        self._stop.clear()
+        self.start()
+
+    def deactivate_node(self) -> None:
+        """Stop stepping and /clock (bounded join)."""
+        self.close()
+        self._thread = None
+
+    def release_node(self) -> None:
+        """Cleanup: stop stepping (if still running) and drop the world."""
+        self.close()
+        self._thread = None
+        self.world = None
 
     # -- trajectory input -------------------------------------------------------------------------
     def _on_trajectory(self, msg: JointTrajectory) -> None:
@@ -144,6 +166,7 @@ class DynamicsSim(Node):
 
     # -- stepping thread ----------------------------------------------------------------------------
     def start(self) -> None:
+        """Start the stepping thread (``on_activate`` does; tests may call it directly)."""
         if self._thread is None and self.world is not None:
             self._thread = threading.Thread(target=self._run, name="dynamics_sim", daemon=True)
             self._thread.start()
@@ -163,8 +186,8 @@ class DynamicsSim(Node):
         pub_period = 1.0 / float(self.get_parameter("publish_rate").value)
         meas_period = 1.0 / s["sim.sensor_rate"]
         steps_per_pub = max(1, round(pub_period / world.dt))
-        next_meas = 0.0
-        wall0 = time.monotonic()
+        next_meas = world.t  # 0 on a fresh world; a re-activated one resumes where it stopped
+        wall0 = time.monotonic() - world.t / rtf
         t_timeout = world.t0 + s["sim.timeout"]
         stop_after = float(self.get_parameter("stop_after_capture").value)
         reported = False

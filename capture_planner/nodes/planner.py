@@ -17,6 +17,19 @@ its sample workers are built once, at start-up; a process that dies is restarted
 re-planned, or answered with a hold) driven from a worker thread, so the node stays responsive.
 Every status on ``/diagnostics`` carries the typed ``code`` (``capture_msgs_py.status``), the
 supervisor ``phase`` and, when holding, the ``reason``; ``code = ready`` once the planner is built.
+
+Lifecycle (a managed node, ``nodes.common.ManagedNode``; readiness is its state, not the status;
+parameter ``autostart``, default true, configures and activates it at start-up):
+
+* ``on_configure``: read the scenario, build the dynamics and the supervisor, create
+  ``/planner/trajectory`` (a lifecycle publisher), the scene and the subscriptions, and start the
+  planning process (the OCP is built and warmed up there): the transition returns once it is
+  ready.  A bad scenario or a planning process that cannot start: FAILURE, an ERROR status,
+  unconfigured, everything released.
+* ``on_activate``: start the supervisor's tick timer (planning on the next prediction);
+  ``on_deactivate``: stop it, inputs are dropped, nothing is published (a solve in flight ends
+  unpublished).
+* ``on_cleanup``: stop the planning process and release the topics; ``on_shutdown``: the same.
 """
 
 from __future__ import annotations
@@ -28,7 +41,6 @@ from typing import Any
 
 import numpy as np
 from nav_msgs.msg import Odometry
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from capture_msgs_py import (
@@ -51,7 +63,7 @@ from capture_planner.core.dynamics import dynamics_from_scenario
 from capture_planner.core.plan import Plan
 from capture_planner.core.planning_process import PlannerProcess, PlannerProcessStatus
 from capture_planner.nodes.common import (
-    DiagnosticsPublisher,
+    ManagedNode,
     create_topic_publisher,
     load_node_scenario,
     msg_topic,
@@ -65,41 +77,72 @@ from capture_planner.viz.publishers import PlanScenePublisher
 TICK_PERIOD = 0.02
 
 
-class Planner(Node):
+class Planner(ManagedNode):
     """The planner node (see module docstring)."""
 
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__("planner", **kwargs)
-        self.diag = DiagnosticsPublisher(self, "planning")
+        super().__init__("planner", "planning", **kwargs)
+        self.planner: PlannerProcess | None = None
+        self._starting: PlannerProcess | None = None
+        self._pool: ThreadPoolExecutor | None = None
+        self._tick_timer: Any = None
+        self.supervisor: sv.Supervisor | None = None
+        self.autostart_if_wanted()
+
+    def configure_node(self) -> bool:
+        """Load the scenario, build the supervisor, create the topics, start the planning process
+        and wait until it is ready (False: bad scenario, or it could not start)."""
         self.scenario = load_node_scenario(self, self.diag, required=("scenario.urdf",))
         self._lock = threading.RLock()
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="planner-solve")
         self.plans_published = 0
         self.published: list[Any] = []  # (start, end) of published plans, for tests
         self.last_result: Plan | None = None
-        self.planner: PlannerProcess | None = None
-        self._starting: PlannerProcess | None = None
-        self.supervisor: sv.Supervisor | None = None
+        self.planner = None
+        self._starting = None
+        self.supervisor = None
         self.time_policy = node_time_policy(self.scenario)
         if self.scenario is None:
-            return
+            return False
         s = self.scenario
         self.t0 = float(s["sim.observation_time"])
         self.dyn = dynamics_from_scenario(s)
         m = self.dyn.model
         self.joint_names = m.joint_names
         self.supervisor = sv.Supervisor(s, m.lower, m.upper, m.effort)
-        self.pub = create_topic_publisher(self, PLANNER_TRAJECTORY)
+        self.pub = create_topic_publisher(self, PLANNER_TRAJECTORY, lifecycle=True)
         self.scene = PlanScenePublisher(self, s, self.dyn.model.planar)  # predicted pose, path
         for topic, cb in ((CAPTURE_PREDICTION, self._on_prediction), (JOINT_STATES, self._on_joints),
                           (BASE_ODOM, self._on_base)):
             spec = TOPICS[topic]
-            self.create_subscription(spec.msg_type, spec.name, cb, spec.qos)
+            self.create_subscription(spec.msg_type, spec.name, self.when_active(cb), spec.qos)
         self._status(sv.Status(sv.Level.WARN, sv.StatusCode.STARTING,
                                "building the optimal control problem"))
-        # Build (and warm up) the solver off the executor so start-up stays responsive.
+        # Build (and warm up) the solver on the worker (close() can stop it from another thread);
+        # configure returns when it is ready.
         self._ready: Future = self._pool.submit(self._build)
-        self.create_timer(TICK_PERIOD, self._tick)
+        try:
+            self._ready.result()
+        except Exception as exc:
+            self.config_error = f"planner could not start: {exc}"
+            return False
+        return True
+
+    def activate_node(self) -> None:
+        """Start the supervisor's time-driven transitions."""
+        self._tick_timer = self.create_timer(TICK_PERIOD, self._tick)
+
+    def deactivate_node(self) -> None:
+        """Stop planning: no more ticks (inputs are dropped while inactive)."""
+        if self._tick_timer is not None:
+            self.destroy_timer(self._tick_timer)
+            self._tick_timer = None
+
+    def release_node(self) -> None:
+        """Cleanup: stop the planning process and the solve worker."""
+        self.deactivate_node()
+        self.close()
+        self.planner = self._starting = self.supervisor = None
 
     def _build(self) -> None:
         assert self.scenario is not None
@@ -159,7 +202,8 @@ class Planner(Node):
             if process is not None:
                 process.on_status = None
                 process.close()
-        self._pool.shutdown(wait=False, cancel_futures=True)
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
 
     # -- state for tests ---------------------------------------------------------------------
     @property

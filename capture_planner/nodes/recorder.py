@@ -21,6 +21,17 @@ Command line (console script ``recorder``)::
 as ``/servicer1/joint_states`` records that one), or ``/name:pkg/msg/Type`` for any other topic.
 The bag names every topic by its resolved (fully qualified) name.
 Ctrl-C (SIGINT) or SIGTERM close the bag cleanly.
+
+Lifecycle (an ``rclpy.lifecycle`` managed node; ``autostart``, default true, configures and
+activates it at construction, so a recorder started alone records at once):
+
+* ``on_configure``: open the bag (the file is created; a reconfigure after cleanup starts it
+  anew), store the scenario metadata, create the recording subscriptions, the status timer and
+  the writer thread.  A bag that cannot be opened: FAILURE, logged, the node stays unconfigured.
+* ``on_activate``: record (callbacks enqueue); ``on_deactivate``: messages are dropped (the bag
+  stays open).
+* ``on_cleanup``: write what is queued, close the bag, release the subscriptions;
+  ``on_shutdown``: the same, from any state.
 """
 
 from __future__ import annotations
@@ -36,8 +47,9 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import QoSProfile
 
 from capture_msgs_py import diagnostics as diag
@@ -73,7 +85,7 @@ def parse_topic_args(entries: Iterable[str]) -> dict[str, str]:
     return out
 
 
-class Recorder(Node):
+class Recorder(LifecycleNode):
     """Record ``topics`` (default: every topic of the registry) into ``bag_path``.
 
     Parameters
@@ -91,6 +103,9 @@ class Recorder(Node):
         Period of the /diagnostics status (s, node clock); 0 disables it.
     scenario:
         A ``core.config.Scenario`` to store in the bag's metadata (``viz.bagmodel``).
+    autostart:
+        Configure and activate at construction (default; the ``autostart`` parameter overrides
+        it); a bag that cannot be opened then raises ``RuntimeError``.
     node_kwargs:
         Passed to ``rclpy.node.Node`` (e.g. ``context=``).
 
@@ -101,7 +116,8 @@ class Recorder(Node):
     def __init__(self, bag_path: str | Path, topics: Iterable[str] | Mapping[str, str] | None = None,
                  *, chunk_size: int = DEFAULT_CHUNK_SIZE, compression: str = "zstd",
                  flush_interval_s: float | None = 2.0, diagnostics_period_s: float = 1.0,
-                 node_name: str = "recorder", scenario: Any = None, **node_kwargs: Any) -> None:
+                 node_name: str = "recorder", scenario: Any = None, autostart: bool = True,
+                 **node_kwargs: Any) -> None:
         super().__init__(node_name, **node_kwargs)
         if topics is None:
             topic_types = {name: spec.type_name for name, spec in TOPICS.items()}
@@ -110,6 +126,77 @@ class Recorder(Node):
         else:
             topic_types = parse_topic_args(topics)
         self.bag_path = Path(bag_path)
+        self._settings = (topic_types, chunk_size, compression, flush_interval_s,
+                          diagnostics_period_s, scenario)
+        self._stopping = True  # not recording until active
+        self._closed = True  # no bag until configured
+        self._close_lock = threading.Lock()
+        self.error: str | None = None
+        self._subs: list[Any] = []
+        self.topic_types: dict[str, str] = {}
+        self._received: dict[str, int] = {}
+        self._written: dict[str, int] = {}
+        self._diag_pub = None
+        self._diag_timer = None
+        self._bag: BagWriter | None = None
+        self._thread: threading.Thread | None = None
+        self.autostart = bool(self.declare_parameter("autostart", autostart, ParameterDescriptor(
+            description="Configure and activate at start-up; false: wait for the lifecycle "
+            "transitions (lifecycle_msgs/srv/ChangeState).", read_only=True)).value)
+        if self.autostart:
+            if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+                raise RuntimeError(self.error or f"cannot record to {self.bag_path}")
+            self.trigger_activate()
+
+    # ------------------------------------------------------------------ lifecycle
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Open the bag, subscribe, start the writer (FAILURE: the bag cannot be opened)."""
+        self.error = None
+        try:
+            self._configure()
+        except Exception as exc:
+            self.error = f"{type(exc).__name__}: {exc}"
+            self.get_logger().error(f"configure failed: cannot record to {self.bag_path}: "
+                                    f"{self.error}")
+            self._release()
+            return TransitionCallbackReturn.FAILURE
+        return super().on_configure(state)
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Record from now on."""
+        self._stopping = False
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Drop messages from now on (the bag stays open)."""
+        self._stopping = True
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Close the bag, release the subscriptions."""
+        self._release()
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Close the bag, release everything."""
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _release(self) -> None:
+        self.close()
+        for sub in self._subs:
+            self.destroy_subscription(sub)
+        self._subs = []
+        if self._diag_timer is not None:
+            self.destroy_timer(self._diag_timer)
+            self._diag_timer = None
+        if self._diag_pub is not None:
+            self.destroy_publisher(self._diag_pub)
+            self._diag_pub = None
+
+    def _configure(self) -> None:
+        (topic_types, chunk_size, compression, flush_interval_s, diagnostics_period_s,
+         scenario) = self._settings
         self._bag = BagWriter(self.bag_path, chunk_size=chunk_size, compression=compression)
         if scenario is not None:
             from capture_planner.viz.bagmodel import SCENARIO_METADATA, scenario_metadata
@@ -117,10 +204,7 @@ class Recorder(Node):
             self._bag.add_metadata(SCENARIO_METADATA, scenario_metadata(scenario))
         self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self._flush_interval = float(flush_interval_s or 0.0)
-        self._stopping = False
         self._closed = False
-        self._close_lock = threading.Lock()
-        self.error: str | None = None
         self._subs = []
         #: Recorded topics by resolved name (a registry topic given by its key is subscribed by
         #: its relative name, so a namespaced recorder records its namespace's suite).
@@ -138,7 +222,6 @@ class Recorder(Node):
             self._received[resolved] = self._written[resolved] = 0
             sub.callback = self._make_callback(resolved)
             self._subs.append(sub)
-        self._diag_pub = None
         if diagnostics_period_s and diagnostics_period_s > 0:
             self._diag_pub = self.create_publisher(
                 message_class("diagnostic_msgs/msg/DiagnosticArray"), TOPICS[DIAGNOSTICS].name,
@@ -263,11 +346,12 @@ class Recorder(Node):
         """
         with self._close_lock:
             if self._closed:
-                return self._bag.message_counts
+                return self._bag.message_counts if self._bag is not None else {}
             self._closed = True
             self._stopping = True
             self._queue.put(_STOP)
-            self._thread.join(timeout_s)
+            if self._thread is not None:
+                self._thread.join(timeout_s)
             while True:  # anything enqueued after the sentinel (a callback racing close)
                 try:
                     item = self._queue.get_nowait()

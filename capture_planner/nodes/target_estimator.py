@@ -16,7 +16,19 @@ never stops the node and never produces a NaN output.  Sim time (``use_sim_time`
 
 Parameters: the scenario schema (``estimator.*``: noise densities, convergence thresholds,
 ``stale_timeout``), plus the node-local ``diagnostics_period`` [s] (default 0.5; at most one
-routine status per period, changes of level and new kinds of error are published immediately).
+routine status per period, changes of level and new kinds of error are published immediately)
+and ``autostart`` (default true: configure and activate at start-up).
+
+Lifecycle (a managed node, ``nodes.common.ManagedNode``; readiness is its state):
+
+* ``on_configure``: read the scenario, validate the target properties and the estimator
+  settings, build the filter, create ``/target/state`` (a lifecycle publisher) and the
+  ``/target/measurement`` subscription.  A bad scenario (bad value, non-physical inertia):
+  FAILURE, an ERROR status naming it, the node stays unconfigured.
+* ``on_activate``: fuse measurements and publish estimates; ``on_deactivate``: measurements are
+  dropped, nothing is published (the filter keeps its state).
+* ``on_cleanup``: the filter, the publisher and the subscription are released;
+  ``on_shutdown``: the same, from any state.
 """
 
 from __future__ import annotations
@@ -34,7 +46,7 @@ from capture_msgs_py.topics import TARGET_MEASUREMENT, TARGET_STATE
 from capture_planner.core import estimator as ekf
 from capture_planner.core.target import TargetProperties, TargetValidationError, quat_to_rot
 from capture_planner.nodes.common import (
-    DiagnosticsPublisher,
+    ManagedNode,
     create_topic_publisher,
     load_node_scenario,
     node_time_policy,
@@ -52,41 +64,52 @@ def _declare(node: Node, name: str, default: Any, description: str) -> Any:
     return node.get_parameter(name).value
 
 
-class TargetEstimator(Node):
+class TargetEstimator(ManagedNode):
     """ROS node wrapping :class:`capture_planner.core.estimator.TargetEstimator` (see module
     docstring).  ``kwargs`` go to ``rclpy.node.Node`` (``context``, ``parameter_overrides``...)."""
 
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__(NODE_NAME, **kwargs)
-        self.diag = DiagnosticsPublisher(self, "target estimation")
+        super().__init__(NODE_NAME, "target estimation", **kwargs)
+        _declare(self, "diagnostics_period", 0.5, "Routine /diagnostics period [s] (node clock).")
+        self.filter: ekf.TargetEstimator | None = None
+        self.published = 0
+        self.processed = 0
+        self.autostart_if_wanted()
+
+    def configure_node(self) -> bool:
+        """Load the scenario, build the filter, create the topics (False: bad scenario)."""
         self.scenario = load_node_scenario(self, self.diag)
         self.stale_timeout = float(scenario_value(self.scenario, "estimator.stale_timeout"))
         self.time_policy = node_time_policy(self.scenario)
         rate = float(scenario_value(self.scenario, "estimator.publish_rate"))
         self.publish_period = 1.0 / rate if rate > 0 else 0.0
         self._last_state_stamp: float | None = None
-        self.diagnostics_period = float(_declare(
-            self, "diagnostics_period", 0.5, "Routine /diagnostics period [s] (node clock)."))
-        self.filter: ekf.TargetEstimator | None = None
-        self.published = 0
-        self.processed = 0
+        self.diagnostics_period = float(self.get_parameter("diagnostics_period").value)
+        self.filter = None
         self.last_result: ekf.UpdateResult | None = None
         self._last_diag_time: float | None = None
         self._last_level: int | None = None
         self._last_kind: tuple[int, str, str] | None = None
-        self.state_pub = create_topic_publisher(self, TARGET_STATE)
+        self.state_pub = create_topic_publisher(self, TARGET_STATE, lifecycle=True)
         if self.scenario is None:
-            return
+            return False
         try:
             props = TargetProperties.from_scenario(self.scenario)
             settings = ekf.EstimatorSettings.from_scenario(self.scenario)
         except (TargetValidationError, ValueError) as exc:
             self._report(diagnostics.ERROR, f"bad target parameters: {exc}", force=True)
-            return
+            self.config_error = f"bad target parameters: {exc}"
+            return False
         self.filter = ekf.TargetEstimator(props, settings)
         mspec = TOPICS[TARGET_MEASUREMENT]
-        self.create_subscription(mspec.msg_type, mspec.name, self._on_measurement, mspec.qos)
+        self.create_subscription(mspec.msg_type, mspec.name, self.when_active(self._on_measurement),
+                                 mspec.qos)
         self._report(diagnostics.WARN, "waiting for measurements", force=True)
+        return True
+
+    def release_node(self) -> None:
+        """Cleanup: drop the filter (the entities are released by ``ManagedNode``)."""
+        self.filter = None
 
     # ---------------------------------------------------------------------------------- input
     def _now(self) -> float:
