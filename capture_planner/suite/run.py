@@ -3,6 +3,11 @@
 One process by default, its nodes spun on executor threads (one single-threaded executor per node,
 or ``--executor multi-threaded`` for one rclpy MultiThreadedExecutor); one process per node with
 ``--processes``.
+The nodes are managed (lifecycle) nodes started with ``autostart:=false``: the entry script
+configures them all over ``<node>/change_state`` (the planner answers once its OCP is built), waits
+until the recorder sees their publishers, then activates them (the simulator last: its activation
+starts the clock) and checks they are ``active`` (``<node>/get_state``); a node whose configure
+fails stops the run at once, naming it.
 Runs until the simulator reports the capture outcome (or a timeout), shuts down cleanly on Ctrl-C,
 prints a summary and exits non-zero when the capture failed.  DDS stays on this machine
 (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) on a domain of its own (``--domain-id``).
@@ -84,6 +89,10 @@ def node_cli_args(config: Path) -> list[str]:
             "-p", f"config_file:={config}"]
 
 
+#: What every managed node of the suite gets last: the entry script drives the lifecycle.
+MANAGED_ARGS = ["-p", "autostart:=false"]
+
+
 class _Monitor:
     """Collects /diagnostics statuses and the latest prediction in the runner."""
 
@@ -94,7 +103,6 @@ class _Monitor:
         from capture_planner.suite.progress import ProgressReporter
 
         self.node = node
-        self.ready: set[str] = set()  # nodes that said code = ready
         self._codes = status_codes
         self.sim_time = 0.0
         self.plan_start: float | None = None
@@ -140,8 +148,6 @@ class _Monitor:
             values = d.get("values", {})
             status_codes = self._codes
             code = values.get(status_codes.CODE)
-            if code == status_codes.StatusCode.READY:
-                self.ready.add(d["node"])
             if d["node"] == "dynamics_sim" and code in (status_codes.SimCode.CAPTURE,
                                                         status_codes.SimCode.TIMEOUT,
                                                         status_codes.SimCode.DIVERGED):
@@ -223,6 +229,7 @@ def run_suite(config: str | Path | None = None, bag: str | Path | None = None,
     from capture_planner.core.lifeline import preexec_die_with_parent
     from capture_planner.core.preflight import check_scenario
     from capture_planner.nodes.recorder import Recorder
+    from capture_planner.suite.lifecycle import LifecycleManager
 
     config = Path(config).resolve()
     scenario = load_scenario(config)  # validates before anything starts (ConfigError)
@@ -234,8 +241,8 @@ def run_suite(config: str | Path | None = None, bag: str | Path | None = None,
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
     cli = node_cli_args(config) + (["-r", f"__ns:={namespace}"] if namespace else []) + \
-        list(extra_ros_args or [])
-    sim_args = ["-p", "autostart:=false"] + ([] if publish_clock else ["-p", "publish_clock:=false"])
+        list(extra_ros_args or []) + MANAGED_ARGS
+    sim_args = [] if publish_clock else ["-p", "publish_clock:=false"]
     children: list[subprocess.Popen] = []
     nodes: list[Any] = []
     spinner = NodeSpinner(ctx, executor)
@@ -259,7 +266,6 @@ def run_suite(config: str | Path | None = None, bag: str | Path | None = None,
                                                  stdout=None if not quiet else subprocess.DEVNULL,
                                                  stderr=None if not quiet else subprocess.DEVNULL,
                                                  preexec_fn=preexec_die_with_parent))
-            sim = None
         else:
             from capture_planner.nodes.capture_time import CaptureTime
             from capture_planner.nodes.dynamics_sim import DynamicsSim
@@ -268,23 +274,15 @@ def run_suite(config: str | Path | None = None, bag: str | Path | None = None,
 
             for cls in (TargetEstimator, CaptureTime, Planner):
                 nodes.append(cls(context=ctx, cli_args=cli))
-                _check_built(nodes[-1])
-            sim = DynamicsSim(context=ctx, cli_args=cli + sim_args)
-            nodes.append(sim)
-            _check_built(sim)
+            nodes.append(DynamicsSim(context=ctx, cli_args=cli + sim_args))
         spinner.start(nodes)
-        # Start the clock only once the recorder and the nodes see each other (no lost messages)
-        # and every node has said it is ready (the planner has built its OCP).
-        _wait_for_graph(recorder, monitor_node, timeout=60.0,
-                        check=lambda: _startup_failure(monitor, children),
-                        with_clock=publish_clock)
-        _wait_ready(monitor, timeout=120.0, children=children)
-        if sim is not None:
-            if sim.world is None:
-                raise RuntimeError("dynamics_sim could not start (see its diagnostics)")
-            sim.start()
-        else:
-            _start_remote_sim(monitor_node)
+        # Configure every node (the planner builds its OCP), start the clock only once the
+        # recorder and the nodes see each other (no lost messages): activate, the simulator last.
+        manager = LifecycleManager(monitor_node, READY_NODES,
+                                   check=lambda: _startup_failure(monitor, children))
+        _start_nodes(manager, monitor,
+                     lambda: _wait_for_graph(recorder, monitor_node, timeout=60.0,
+                                             check=manager.check, with_clock=publish_clock))
         deadline = time.monotonic() + timeout
         while not monitor.done.is_set() and time.monotonic() < deadline:
             monitor.done.wait(0.2)
@@ -333,7 +331,10 @@ def run_suite(config: str | Path | None = None, bag: str | Path | None = None,
     return result
 
 
+#: The managed nodes the entry script drives (their lifecycle services, relative names).
 READY_NODES = ("target_estimator", "capture_time", "planner", "dynamics_sim")
+#: Activated last: its activation starts sim time.
+CLOCK_NODE = "dynamics_sim"
 
 
 class NodeStartError(RuntimeError):
@@ -358,27 +359,40 @@ def _startup_failure(monitor: _Monitor, children: list[subprocess.Popen] | None 
                                  f"node process {c.args[2]} exited with code {c.returncode}")
 
 
-def _check_built(node: Any) -> None:
-    """An in-process node that reports ERROR right after construction cannot start: stop now
-    rather than after the discovery timeout."""
-    diag = getattr(node, "diag", None)
-    if diag is not None and diag.level == 2:
-        raise NodeStartError(node.get_name(), f"{diag.name} cannot start: {diag.message}")
-
-
-def _wait_ready(monitor: _Monitor, timeout: float,
-                children: list[subprocess.Popen] | None = None) -> None:
-    """Wait until every node has published a status and the planner reports 'ready'."""
-    deadline = time.monotonic() + timeout
+def _configure_failure(monitor: _Monitor, name: str, wait_s: float = 1.0) -> str:
+    """What a node whose configure failed says on /diagnostics (its ERROR status, waited for
+    briefly: it may arrive after the service answer)."""
+    deadline = time.monotonic() + wait_s
     while time.monotonic() < deadline:
-        st = monitor.statuses
-        _startup_failure(monitor, children)
-        if all(n in st for n in READY_NODES) and "planner" in monitor.ready:
-            return
+        st = monitor.statuses.get(name, {})
+        if st.get("level") == 2:
+            return f"{name} cannot start: {st.get('message')}"
         time.sleep(0.05)
-    missing = [n for n in READY_NODES if n not in monitor.statuses]
-    raise RuntimeError(f"nodes not ready within {timeout:.0f} s (no status from {missing}; planner: "
-                       f"{monitor.statuses.get('planner', {}).get('message')})")
+    return f"{name} cannot start: configure failed (see its log)"
+
+
+def _start_nodes(manager: Any, monitor: _Monitor, wait_for_graph: Any,
+                 configure_timeout: float = 120.0) -> None:
+    """Configure every managed node, ``wait_for_graph()``, activate them (the simulator last) and
+    check every one is ``active``.  ``NodeStartError`` names the first node that fails."""
+    from capture_planner.suite import lifecycle
+
+    manager.wait_for_services(timeout=60.0)
+    configured = manager.change(lifecycle.CONFIGURE, timeout=configure_timeout)
+    for name in READY_NODES:
+        if not configured[name]:
+            raise NodeStartError(name, _configure_failure(monitor, name))
+    wait_for_graph()
+    first = [n for n in READY_NODES if n != CLOCK_NODE]
+    for group in (first, [CLOCK_NODE]):
+        for name, ok in manager.change(lifecycle.ACTIVATE, group, timeout=30.0).items():
+            if not ok:
+                raise NodeStartError(name, f"{name} cannot start: activate failed")
+    states = manager.states()
+    inactive = {n: s for n, s in states.items() if s != lifecycle.ACTIVE}
+    if inactive:
+        name = next(iter(inactive))
+        raise NodeStartError(name, f"{name} is not active (lifecycle state id {inactive[name]})")
 
 
 def _drain(recorder: Any, quiet_s: float = 0.5, timeout: float = 20.0) -> None:
@@ -422,26 +436,6 @@ def _wait_for_graph(recorder: Any, monitor: Any, timeout: float,
             return
         time.sleep(0.05)
     raise RuntimeError("nodes not discovered within the timeout: is every node running?")
-
-
-def _start_remote_sim(node: Any) -> None:
-    """In --processes mode the simulator waits for ``autostart``: set it over the parameter
-    service."""
-    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
-    from rcl_interfaces.srv import SetParameters
-
-    client = node.create_client(SetParameters, "dynamics_sim/set_parameters")  # in the suite's ns
-    if not client.wait_for_service(timeout_sec=20.0):
-        raise RuntimeError("dynamics_sim parameter service not available")
-    req = SetParameters.Request()
-    req.parameters = [Parameter(name="autostart", value=ParameterValue(
-        type=ParameterType.PARAMETER_BOOL, bool_value=True))]
-    future = client.call_async(req)
-    deadline = time.monotonic() + 10.0
-    while not future.done() and time.monotonic() < deadline:
-        time.sleep(0.05)
-    if not future.done():
-        raise RuntimeError("dynamics_sim did not answer the start request")
 
 
 def format_summary(result: SuiteResult) -> str:
