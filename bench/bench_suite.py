@@ -42,7 +42,6 @@ from nav_msgs.msg import Odometry
 from rclpy.context import Context
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import JointTrajectory
@@ -297,6 +296,7 @@ def _dynamics_sim_once(config: Path, domain: int) -> tuple[float, float, str]:
     try:
         sim = sp.add(DynamicsSim(context=sp.ctx, cli_args=ros_args(
             config, "sim.real_time_factor:=1000.0", "sim.max_duty:=1.0", "autostart:=false")))
+        sim.trigger_configure()  # built, not stepping
         io = sp.add(Node("bench_suite_clock", context=sp.ctx))
         lock = threading.Lock()
         clocks: list[tuple[float, float]] = []
@@ -309,7 +309,7 @@ def _dynamics_sim_once(config: Path, domain: int) -> tuple[float, float, str]:
         io.create_subscription(Clock, CLOCK, on_clock, TOPICS[CLOCK].qos)
         wait_for(lambda: io.count_publishers(CLOCK) > 0, 10.0)
         w_start = time.perf_counter()
-        sim.set_parameters([Parameter("autostart", value=True)])
+        sim.trigger_activate()  # starts stepping
         if not sim.finished.wait(120.0):
             return float("nan"), float("nan"), "did not finish within 120 s"
         w_end = time.perf_counter()

@@ -4,7 +4,9 @@ Every node status carries the value ``code`` (a :class:`StatusCode` of the core 
 node-specific code below); the planner adds ``phase`` (:class:`Phase`) and, when holding,
 ``reason`` (:class:`HoldReason`); the simulator's capture report carries ``outcome`` (a
 :class:`RunStatus`) and the capture metrics under the keys below.  Readiness is the lifecycle
-state of a node (``lifecycle_msgs/State``: active), not a status text.
+state of a node (``lifecycle_msgs/msg/State``: active, asked over ``<node>/get_state``), not a
+status text; the planner's ``code = ready`` (``StatusCode.READY``: its planning process is built)
+is information for a reader of ``/diagnostics``, nothing waits for it.
 """
 
 from __future__ import annotations

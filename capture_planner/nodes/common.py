@@ -155,7 +155,9 @@ class DiagnosticsPublisher:
                 getattr(self.node, "lifecycle_state", "") in ("unconfigured", "configuring"):
             return  # the process exits with this error as its one line (spin_node)
         if changed:
-            self._announce()
+            if level < diagnostics.ERROR or getattr(self.node, "lifecycle_state", "") not in (
+                    "unconfigured", "configuring"):  # a failed configure waits for nothing
+                self._announce()
             announce.log_state(self.node, level, message)
 
     def _announce(self) -> None:
@@ -329,11 +331,27 @@ class ManagedNode(LifecycleNode):
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
         """any primary state -> finalized: stop and release everything."""
+        self._stop_and_release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _stop_and_release(self) -> None:
         if self.active:
             self.active = False
             self.deactivate_node()
         self._release()
-        return TransitionCallbackReturn.SUCCESS
+
+    def finish(self) -> None:
+        """Shut down: the shutdown transition, or (the context already shut down by Ctrl-C: the
+        state machine cannot announce a transition any more) the same release without it."""
+        if self.lifecycle_state not in ("unconfigured", "inactive", "active"):
+            return
+        if self.context.ok():
+            try:
+                self.trigger_shutdown()
+                return
+            except Exception:
+                pass
+        self._stop_and_release()
 
     def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
         """A transition raised: release, back to unconfigured."""
@@ -436,9 +454,8 @@ def spin_node(make_node: Callable[[], Node], args: list[str] | None = None) -> N
         pass
     finally:
         if node is not None:
-            if isinstance(node, ManagedNode) and node.lifecycle_state in ("unconfigured",
-                                                                          "inactive", "active"):
-                node.trigger_shutdown()  # releases what configure built
+            if isinstance(node, ManagedNode):
+                node.finish()  # releases what configure built
             close = getattr(node, "close", None)
             if callable(close):
                 close()
