@@ -367,3 +367,17 @@ def test_node_started_alone_configures_and_activates_itself(client, ros_domain_i
     finally:
         out = _stop(proc)
     assert "Traceback" not in out, out
+
+
+# -- the entry script drives the same transitions, in one process or one per node -------------------
+def test_suite_names_the_node_whose_configure_fails_in_processes_mode(tmp_path: Path) -> None:
+    """A URDF that does not exist, given on the command line (the file itself passes the
+    pre-check): the node processes fail their configure and live on; the suite stops at once and
+    names a node, without a bag of a run that never started its clock."""
+    from capture_planner.suite.run import READY_NODES, run_suite
+
+    result = run_suite(CONFIG, tmp_path / "x.mcap", processes=True, domain_id=38, timeout=60.0,
+                       quiet=True, extra_ros_args=["-p", MISSING_URDF])
+    assert result.start_failed in READY_NODES, result.error
+    assert not result.captured and result.outcome is None
+    assert result.wall_time < 45.0, result.wall_time

@@ -310,9 +310,10 @@ def run_suite(config: str | Path | None = None, bag: str | Path | None = None,
                 c.wait(timeout=10)
             except subprocess.TimeoutExpired:
                 c.kill()
-        # Stop the producers first, let the recorder take what is in flight, then close it.
+        # Stop the producers first (a managed node through its shutdown transition), let the
+        # recorder take what is in flight, then close it.
         for n in reversed(nodes):
-            close = getattr(n, "close", None)
+            close = getattr(n, "finish", None) or getattr(n, "close", None)
             if callable(close) and n is not nodes[0]:
                 close()
         if nodes:
