@@ -190,7 +190,7 @@ class DynamicsSim(ManagedNode):
         wall0 = time.monotonic() - world.t / rtf
         t_timeout = world.t0 + s["sim.timeout"]
         stop_after = float(self.get_parameter("stop_after_capture").value)
-        reported = False
+        reported = world.outcome is not None  # a re-activated world reported it already
         self._publish(world)  # the t = 0 state and clock first
         while not self._stop.is_set() and rclpy.ok(context=self.context):
             tick = time.monotonic()
