@@ -57,6 +57,8 @@ class ArmKinematics:
         _, r_e, _, _ = d.end_effector(q, ca.SX.zeros(d.nv))
         r_e = r_e[:self.dim]
         self.f_ee_fixed_base = ca.Function("ee_fixed_base", [theta, pose], [r_e])
+        self.f_jac_fixed_base = ca.Function("ee_jacobian_fixed_base", [theta, pose],
+                                            [ca.jacobian(r_e, theta)])
         # Fixed system COM: base frame origin p0 = r_c - (com(q) - p0); com is affine in p0 with unit
         # coefficient, so evaluating com at p0 = 0 gives g(attitude, theta).
         att = pose[3:] if not self.planar else pose[2]
@@ -115,6 +117,13 @@ class ArmKinematics:
         """End-effector position [m] with base attitude ``attitude`` (planar yaw [rad] or quaternion
         xyzw) and the base translation set by the system COM ``com`` (3,) [m]."""
         return np.asarray(self.f_ee_fixed_com(theta, attitude, _as3(com))).ravel()
+
+    def singular_value_min(self, theta: np.ndarray, base_pose: np.ndarray) -> float:
+        """Smallest singular value [m/rad] of the end-effector position Jacobian dr_e/dtheta
+        (world, base held at ``base_pose``): zero at a kinematic singularity (the paper's arm:
+        elbow straight)."""
+        J = np.asarray(self.f_jac_fixed_base(theta, base_pose))
+        return float(np.linalg.svd(J, compute_uv=False)[-1])
 
     # ------------------------------------------------------------------ IK
     def _solve(self, step: ca.Function, target: np.ndarray, params: list[np.ndarray],

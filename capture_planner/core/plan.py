@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass, field
+from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +23,20 @@ SUMMARY_KEYS = ("cost", "max_base_attitude_change", "ee_error_tf", "tau_saturate
 # keys a reader accepts missing (files written before they existed), with the value assumed
 OPTIONAL_SUMMARY_KEYS = {"setup_time_s": 0.0}
 INTERPOLATIONS = ("zoh", "linear")
+
+
+class PlanStatus(StrEnum):
+    """The kind of a plan's status: ``summary.status`` is "ok" or "<kind>: <reason>"; programs
+    read the kind (``Plan.kind``), never the reason's wording."""
+
+    OK = "ok"
+    OUT_OF_REACH = "out_of_reach"  # no IK solution of the grasp point inside the joint limits
+    INFEASIBLE = "infeasible"      # no trajectory satisfies the constraints (limits, horizon)
+    FAILED = "failed"              # the solver did not converge
+    INVALID = "invalid"            # a bad input (size, not finite)
+    COLLISION = "collision"        # the arm comes closer than planner.clearance to the target
+    SINGULAR = "singular"          # the final configuration is at a kinematic singularity
+    INTERRUPTED = "interrupted"    # Ctrl-C during the sample solves
 
 
 class PlanFormatError(ValueError):
@@ -78,6 +93,15 @@ class Plan:
     @property
     def ok(self) -> bool:
         return self.summary.status == "ok"
+
+    @property
+    def kind(self) -> PlanStatus | str:
+        """The status kind (a ``PlanStatus``; an unknown prefix is returned as it is)."""
+        head = str(self.summary.status).split(":", 1)[0].strip()
+        try:
+            return PlanStatus(head)
+        except ValueError:
+            return head
 
     def torque_at(self, t: float) -> np.ndarray:
         """Torque [N m] at time t [s from t0] under the declared interpolation (held outside)."""

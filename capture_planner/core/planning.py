@@ -21,7 +21,7 @@ import numpy as np
 from .config import Scenario
 from .dynamics import FreeFloatingDynamics, dynamics_from_scenario
 from .ocp import OCPResult, ocp_from_scenario
-from .plan import CaptureInfo, Plan
+from .plan import CaptureInfo, Plan, PlanStatus
 from .sampling import SampleSolver, build_plan
 
 
@@ -112,7 +112,9 @@ class CapturePlanner:
                               theta_dot0=request.theta_dot0, setup_time=self.setup_time,
                               t_start=t_start, solve_kw=self.solve_kw(request))
         except ValueError as exc:  # e.g. sigma_initial with fewer entries than the dimension
-            return failed_plan(self.ocp, capture, "invalid", str(exc), t_start, self.setup_time)
+            return failed_plan(self.ocp, capture, PlanStatus.INVALID, str(exc), t_start, self.setup_time)
+        if plan.ok:
+            plan = check_plan_singularity(s, self.ocp, plan, self.setup_time)
         if plan.ok and request.target_path is not None:
             plan = self.check_clearance(plan, request.target_path)
         return plan
@@ -140,6 +142,28 @@ def spatial_solve_kw(scenario: Scenario, dyn: FreeFloatingDynamics,
     return kw
 
 
+def check_plan_singularity(scenario: Scenario, ocp: Any, plan: Plan,
+                           setup_time: float = 0.0) -> Plan:
+    """Refuse a plan whose final configuration is at a kinematic singularity: the smallest
+    singular value of the end-effector position Jacobian (base at its planned final pose) below
+    planner.singular_threshold [m/rad] (status 'singular', zero rows: the caller holds)."""
+    threshold = float(scenario["planner.singular_threshold"])
+    if threshold <= 0 or len(plan.t) == 0:
+        return plan
+    sv = ocp.kin.singular_value_min(plan.theta[-1], plan.base_pose[-1])
+    plan.extra["singular_value_min"] = sv
+    if sv >= threshold:
+        return plan
+    reason = (f"the final configuration {np.round(plan.theta[-1], 4).tolist()} rad is at a "
+              f"kinematic singularity (smallest singular value of the end-effector Jacobian "
+              f"{sv:.2e} m/rad < planner.singular_threshold {threshold:g})")
+    out = failed_plan(ocp, plan.capture, PlanStatus.SINGULAR, reason, time.perf_counter(),
+                      setup_time)
+    out.summary.solve_time_s = plan.summary.solve_time_s
+    out.extra.update(plan.extra, rejected=plan)
+    return out
+
+
 def check_plan_clearance(scenario: Scenario, ocp: Any, plan: Plan, target_path: np.ndarray,
                          setup_time: float = 0.0) -> Plan:
     """Refuse a plan whose arm comes closer than planner.clearance to the target's box before
@@ -149,7 +173,7 @@ def check_plan_clearance(scenario: Scenario, ocp: Any, plan: Plan, target_path: 
     s, dyn = scenario, ocp.dyn
     path = np.asarray(target_path, float)
     if path.ndim != 2 or path.shape[1] != 8 or not np.all(np.isfinite(path)):
-        return failed_plan(ocp, plan.capture, "invalid", "target path: expected finite rows "
+        return failed_plan(ocp, plan.capture, PlanStatus.INVALID, "target path: expected finite rows "
                            "[t, x, y, z, qx, qy, qz, qw]", time.perf_counter(), setup_time)
     q = np.column_stack([plan.base_pose, plan.theta])
     res = check_clearance(dyn, plan.t, q, path, float(s["target.half_size"]),
@@ -161,7 +185,8 @@ def check_plan_clearance(scenario: Scenario, ocp: Any, plan: Plan, target_path: 
     reason = (f"the arm ({body}) comes {res.min_distance:.3f} m from the target's box at "
               f"t0 + {res.time:.2f} s (clearance {s['planner.clearance']} m required before "
               f"the last {s['planner.contact_window']} s)")
-    out = failed_plan(ocp, plan.capture, "collision", reason, time.perf_counter(), setup_time)
+    out = failed_plan(ocp, plan.capture, PlanStatus.COLLISION, reason, time.perf_counter(),
+                      setup_time)
     out.summary.solve_time_s = plan.summary.solve_time_s
     out.extra.update(plan.extra, rejected=plan)
     return out
