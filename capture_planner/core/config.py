@@ -319,8 +319,19 @@ SCHEMA: tuple[Param, ...] = (
           "which the clearance is not required (contact near the grasp point).",
           check=_non_negative),
     Param("planner.max_branches", "int", 4, "IK solutions of the final position a cold spatial "
-          "solve starts from (a redundant arm has a continuum; the most distinct are tried).",
-          check=_positive),
+          "solve starts from (a redundant arm has a continuum: the ones whose smooth initial guess "
+          "costs least are tried).", check=_positive),
+    Param("planner.branch_screen_ratio", "double", 10.0, "A cold spatial solve skips an IK branch "
+          "whose initial guess costs more than this times the cheapest branch's guess once a "
+          "branch has converged.", check=_positive),
+    Param("planner.via_starts", "int", 2, "Globalisation of the nominal solve: extra cold starts "
+          "through mid-horizon via points (+-planner.via_amplitude on one joint after the other) "
+          "towards the best IK branch; the least J is kept (0: off).", check=_non_negative),
+    Param("planner.via_amplitude", "double", 0.5, "Joint offset of the via points of "
+          "planner.via_starts at mid-horizon [rad].", check=_positive),
+    Param("planner.singular_threshold", "double", 1e-3, "A plan whose final configuration has the "
+          "smallest singular value of the end-effector position Jacobian below this [m/rad] is "
+          "refused with status 'singular' (0: not checked).", check=_non_negative),
     Param("planner.command_interface", "string", "effort", "Command interface of the arm's "
           "ros2_control joint_trajectory_controller: 'position', 'velocity' (points carry "
           "positions, velocities, accelerations) or 'effort' (also the feed-forward torques tau*).",

@@ -38,6 +38,7 @@ The free root joint (6-DOF base) has its own transcription: ``ocp_spatial.Spatia
 
 from __future__ import annotations
 
+import itertools
 import math
 import threading
 import time
@@ -65,12 +66,16 @@ class OCPSettings:
     linear_solver: str = "mumps"
     warm_max_iterations: int = 30  # warm starts converge in <= 18 (300 samples); beyond: infeasible
     reach_attitude_margin: float = 0.02  # [rad] attitudes around the predicted one tried for reach
+    via_starts: int = 2  # extra cold starts through mid-horizon via points (best branch)
+    via_amplitude: float = 0.5  # [rad] joint offset of those via points
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> OCPSettings:
         return cls(intervals=int(scenario["planner.intervals"]),
                    tolerance=float(scenario["planner.tolerance"]),
-                   max_iterations=int(scenario["planner.max_iterations"]))
+                   max_iterations=int(scenario["planner.max_iterations"]),
+                   via_starts=int(scenario["planner.via_starts"]),
+                   via_amplitude=float(scenario["planner.via_amplitude"]))
 
 
 @dataclass
@@ -101,6 +106,7 @@ class OCPResult:
     lam_x: np.ndarray | None = None
     lam_g: np.ndarray | None = None
     nbq: int = 3  # base coordinates in q: 3 planar [x, y, yaw], 7 free [p, quaternion xyzw]
+    cost_scale: float = 1.0  # factor on J in the NLP objective of this solve (multipliers scale so)
 
     @property
     def ok(self) -> bool:
@@ -127,6 +133,35 @@ class OCPResult:
         return self.dv[:, self.nbv:]
 
 
+def via_bump(s: np.ndarray, horizon: float, via: np.ndarray | None, n: int
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Joint offset, rate, acceleration (n, K) of 16 s^2 (1 - s)^2 via: ``via`` [rad] at
+    mid-horizon, zero with zero rate at both ends (a different path to the same boundary)."""
+    if via is None:
+        z = np.zeros((n, len(s)))
+        return z, z, z
+    v = np.asarray(via, float)[:, None]
+    return (v * 16 * s**2 * (1 - s)**2, v * 32 * s * (1 - s) * (1 - 2 * s) / horizon,
+            v * 32 * (1 - 6 * s + 6 * s**2) / horizon**2)
+
+
+def via_offsets(n: int, amplitude: float, count: int) -> list[np.ndarray]:
+    """``count`` mid-horizon joint offsets [rad] for multi-start guesses: +-amplitude along each
+    joint, then along the diagonals of joint pairs (in that order)."""
+    out: list[np.ndarray] = []
+    for j in range(n):
+        for sgn in (1.0, -1.0):
+            e = np.zeros(n)
+            e[j] = sgn * amplitude
+            out.append(e)
+    for i, j in itertools.combinations(range(n), 2):
+        for si, sj in ((1, 1), (-1, -1), (1, -1), (-1, 1)):
+            e = np.zeros(n)
+            e[i], e[j] = si * amplitude, sj * amplitude
+            out.append(e)
+    return out[:max(0, count)]
+
+
 class IpoptOCP:
     """What the planar and the spatial transcriptions share: the IPOPT solvers (cold and warm
     options), their CSE'd derivative functions, input checks and the result classification.
@@ -135,6 +170,9 @@ class IpoptOCP:
     settings: OCPSettings
     nlp: dict[str, Any]
     cse_derivatives: bool = True  # CSE pays for the planar graph, costs minutes on a 7-joint one
+    # warm starts from the previous primal-dual point (bound push 1e-3, mu_init 1e-5); False: the
+    # previous primal point only, with the cold barrier options and the warm iteration limit
+    warm_start_duals: bool = True
     _solvers: dict[bool, Any]
     _deriv: dict[str, ca.Function] | None
 
@@ -151,7 +189,7 @@ class IpoptOCP:
             "constr_viol_tol": 1e-6,
             "sb": "yes",
         }
-        if warm:
+        if warm and self.warm_start_duals:
             ipopt.update({"warm_start_init_point": "yes", "warm_start_bound_push": 1e-3,
                           "warm_start_mult_bound_push": 1e-3, "warm_start_slack_bound_push": 1e-3,
                           "mu_init": 1e-5,
@@ -181,6 +219,22 @@ class IpoptOCP:
                 out[key] = ca.Function(name, args, res, f.name_in(), f.name_out())
             self._deriv = out
         return self._deriv
+
+    def _via_starts(self, results: list[OCPResult], theta_f: dict[int, np.ndarray],
+                    solve_from: Any) -> None:
+        """Globalisation: cold starts through mid-horizon via points (``via_offsets``) towards
+        the final joint angles of the best converged branch, appended to ``results``.  Different
+        paths to the same final configuration can differ in J by several per cent (measured on
+        the paper's arm: 2.85 vs 2.57 N^2 m^2 s with the shoulder first moving the other way);
+        ``solve_from(guess_via, theta_f)`` solves one start."""
+        ok = [r for r in results if r.ok]
+        if not ok or self.settings.via_starts <= 0:
+            return
+        best = min(ok, key=lambda r: r.cost)
+        for via in via_offsets(self.n, self.settings.via_amplitude, self.settings.via_starts):
+            r = solve_from(via, theta_f[best.branch])
+            r.branch = best.branch
+            results.append(r)
 
     def _invalid(self, theta0: Any, r_ef: Any, horizon: Any, base_pose0: Any,
                  dtheta0: Any) -> OCPResult | None:
@@ -378,9 +432,11 @@ class CaptureOCP(IpoptOCP):
 
     # ------------------------------------------------------------------ guesses
     def initial_guess(self, theta0: np.ndarray, theta_f: np.ndarray, horizon: float,
-                      yaw0: float = 0.0, dtheta0: np.ndarray | None = None) -> np.ndarray:
-        """Smooth guess: quintic from (theta0, dtheta0, 0) to (theta_f, 0, 0), yaw constant, base
-        rate from zero momentum, torques by the reduced dynamics."""
+                      yaw0: float = 0.0, dtheta0: np.ndarray | None = None,
+                      via: np.ndarray | None = None) -> np.ndarray:
+        """Smooth guess: quintic from (theta0, dtheta0, 0) to (theta_f, 0, 0) (plus ``via`` [rad]
+        at mid-horizon: ``via_bump``), yaw constant, base rate from zero momentum, torques by the
+        reduced dynamics."""
         K = self.K
         s = np.linspace(0, 1, K)
         b = 10 * s**3 - 15 * s**4 + 6 * s**5
@@ -392,11 +448,12 @@ class CaptureOCP(IpoptOCP):
         dc = 1 - 18 * s**2 + 32 * s**3 - 15 * s**4
         ddc = (-36 * s + 96 * s**2 - 60 * s**3) / horizon
         dthf = np.asarray(theta_f) - np.asarray(theta0)
+        bump = via_bump(s, horizon, via, self.n)
         Z = np.zeros((self.nz, K))
         for k in range(K):
-            th = theta0 + b[k] * dthf + c[k] * v0
-            dth = db[k] * dthf + dc[k] * v0
-            ddth = ddb[k] * dthf + ddc[k] * v0
+            th = theta0 + b[k] * dthf + c[k] * v0 + bump[0][:, k]
+            dth = db[k] * dthf + dc[k] * v0 + bump[1][:, k]
+            ddth = ddb[k] * dthf + ddc[k] * v0 + bump[2][:, k]
             w = float(self.f_w(yaw0, th, dth))
             Q = np.asarray(self.f_dyn(yaw0, th, w, dth, np.r_[0.0, ddth])).ravel()
             Z[:, k] = self.knot.stack(yaw=[yaw0], theta=th, w=[w], dtheta=dth, alpha=[0.0],
@@ -503,7 +560,8 @@ class CaptureOCP(IpoptOCP):
                        base_pose0: np.ndarray | None = None,
                        dtheta0: np.ndarray | None = None) -> tuple[OCPResult, list[OCPResult]]:
         """Nominal solve: one cold start per IK branch of the final pose (IK at the predicted base
-        pose: attitude of t0, system COM fixed); keeps the feasible solution of least cost.
+        pose: attitude of t0, system COM fixed), then ``via_starts`` through via points towards the
+        best branch (``_via_starts``); keeps the feasible solution of least cost.
         Returns (best, all results)."""
         t_start = time.perf_counter()
         bad = self._invalid(theta0, r_ef, horizon, base_pose0, dtheta0)
@@ -522,6 +580,14 @@ class CaptureOCP(IpoptOCP):
                            check_reach=False)
             r.branch = i
             results.append(r)
+
+        def from_via(via: np.ndarray, theta_f: np.ndarray) -> OCPResult:
+            x0 = self.initial_guess(pv["theta0"], theta_f, horizon, pv["pose0"][2],
+                                    pv["dtheta0"], via)
+            return self.solve(theta0, r_ef, horizon, base_pose0, dtheta0, guess=x0,
+                              theta_f_guess=theta_f, check_reach=False)
+
+        self._via_starts(results, {i: br.theta for i, br in enumerate(branches)}, from_via)
         ok = [r for r in results if r.ok]
         total = time.perf_counter() - t_start
         if ok:
@@ -545,5 +611,6 @@ def ocp_from_scenario(scenario: Scenario, dynamics: FreeFloatingDynamics) -> Any
 
     spatial = SpatialSettings(terminal=str(scenario["planner.terminal"]),
                               approach_cone=float(scenario["planner.approach_cone"]),
-                              max_branches=int(scenario["planner.max_branches"]))
+                              max_branches=int(scenario["planner.max_branches"]),
+                              branch_screen_ratio=float(scenario["planner.branch_screen_ratio"]))
     return SpatialCaptureOCP(dynamics, replace(settings, warm_max_iterations=80), spatial=spatial)
