@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import time
 from pathlib import Path
 
@@ -69,7 +70,11 @@ def spatial(config: str, repeat: int, warm_solves: int, mh: bool) -> int:
     ocp._solver(False)
     ocp._solver(True)
     build = time.perf_counter() - t
-    print(f"spatial {s.name}: {d.n} joints, N = {ocp.N}, tol {ocp.settings.tolerance:g}")
+    print(f"spatial {s.name}: {d.n} joints, N = {ocp.N}, tol {ocp.settings.tolerance:g}, "
+          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    der = ocp._derivatives()
+    print("   SX instructions: " + ", ".join(f"{k} {f.n_instructions()}" for k, f in der.items())
+          + f"; path constraints per knot {ocp.f_path.n_instructions()}")
     line("construction (both solvers)", build, GOAL_SPATIAL_BUILD_S, math.nan)
     theta0 = np.asarray(s["initial.joint_positions"], float)
     pose0 = np.asarray(s["initial.base_pose"], float)
@@ -79,21 +84,33 @@ def spatial(config: str, repeat: int, warm_solves: int, mh: bool) -> int:
     for _ in range(repeat):
         nominal, results = ocp.solve_branches(theta0, r_ef, t_f, pose0)
         colds.append(nominal.solve_time)
-    line("cold (all branches)", float(np.median(colds)), GOAL_SPATIAL_COLD_S, math.nan,
-         f"\n      {len(results)} branches, iterations {[r.iterations for r in results]}, "
-         f"J = {nominal.cost:.3e}")
+    line("cold (screened branches)", float(np.median(colds)), GOAL_SPATIAL_COLD_S, math.nan,
+         f"\n      {len(results)} starts (branch, iterations, J): "
+         + ", ".join(f"({r.branch}, {r.iterations}, {r.cost:.2e})" for r in results)
+         + f"; best J = {nominal.cost:.3e}")
     rng = np.random.default_rng(0)
     times, iters, n_ok = [], [], 0
+    split = np.zeros(4)  # IPOPT process time: Hessian, Jacobian, other callbacks, total
+    all_iters = 0
     for _ in range(warm_solves):
         r = ocp.solve(theta0 + rng.normal(0, 0.01, d.n), r_ef + rng.normal(0, 0.02, 3), t_f,
                       pose0, guess=nominal)
+        st = ocp._solver(True).stats()
+        split += [st["t_proc_nlp_hess_l"], st["t_proc_nlp_jac_g"],
+                  sum(st[k] for k in ("t_proc_nlp_f", "t_proc_nlp_g", "t_proc_nlp_grad_f")),
+                  st["t_proc_total"]]
+        all_iters += r.iterations
         if r.ok:
             n_ok += 1
             times.append(r.solve_time)
             iters.append(r.iterations)
-    line("warm solve", float(np.median(times)), GOAL_SPATIAL_WARM_S, math.nan,
-         f"\n      iterations median {np.median(iters):.0f} max {max(iters)}, {n_ok} feasible "
-         f"of {warm_solves}")
+    per_it = split / max(1, all_iters)
+    line("warm solve", float(np.median(times)) if times else math.inf, GOAL_SPATIAL_WARM_S,
+         math.nan, f"\n      iterations median {np.median(iters) if iters else math.nan:.0f} max "
+         f"{max(iters, default=0)}, {n_ok} feasible of {warm_solves}; IPOPT CPU per iteration "
+         f"{1e3 * per_it[3]:.1f} ms = Hessian {1e3 * per_it[0]:.1f} + Jacobian "
+         f"{1e3 * per_it[1]:.1f} + other callbacks {1e3 * per_it[2]:.1f} + linear algebra and "
+         f"IPOPT {1e3 * (per_it[3] - per_it[:3].sum()):.1f}")
     r_e0 = ocp.kin.position_fixed_base(theta0, pose0)
     dist = BoundaryDistribution.create(r_e0, r_ef, s["planner.sigma_initial"],
                                        s["planner.sigma_final"], 3)

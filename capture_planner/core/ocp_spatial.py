@@ -44,7 +44,7 @@ import numpy as np
 from .dynamics import FreeFloatingDynamics
 from .kinematics import ArmKinematics
 from .layout import Layout
-from .ocp import IpoptOCP, OCPResult, OCPSettings
+from .ocp import IpoptOCP, OCPResult, OCPSettings, via_bump
 from .rotations import quat_multiply, quat_to_rot
 
 IDENTITY_POSE = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
@@ -93,12 +93,20 @@ TERMINAL_MODES = ("rest", "match")
 @dataclass(frozen=True)
 class SpatialSettings:
     """Spatial-only settings: terminal mode, approach cone half angle [rad] (<= 0: off), tool
-    axis in the end-effector frame, IK branches tried by a cold solve."""
+    axis in the end-effector frame, IK branches tried by a cold solve, the screening ratio of
+    the branches (a branch whose initial guess costs more than this times the cheapest guess is
+    not solved once a cheaper branch has converged), the least J [N^2 m^2 s] the objective is
+    normalised by, and whether warm starts reuse the multipliers."""
 
     terminal: str = "rest"
     approach_cone: float = 0.0
     tool_axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
     max_branches: int = 4
+    branch_screen_ratio: float = 10.0
+    cost_floor: float = 1e-6
+    # measured on the 7-joint servicer (2 cm / 0.01 rad perturbations, N = 12): primal-dual warm
+    # starts converged in 3 of 8 within 80 iterations, primal-only warm starts 8 of 8 (median 34)
+    warm_start_duals: bool = False
 
 
 class SpatialCaptureOCP(IpoptOCP):
@@ -126,7 +134,9 @@ class SpatialCaptureOCP(IpoptOCP):
         self.I0 = np.asarray(m.bodies[0].inertial.inertia, float)
         n = self.n
         self.knot = Layout(sigma=3, theta=n, dtheta=n, w=3, dw=3, ddtheta=n, tau=n)
-        self.par = Layout(theta0=n, dtheta0=n, pose0=7, r_ef=3, v_ef=3, horizon=1, axis=3)
+        self.par = Layout(theta0=n, dtheta0=n, pose0=7, r_ef=3, v_ef=3, horizon=1, axis=3,
+                          cost_scale=1)
+        self.warm_start_duals = self.spatial.warm_start_duals
         self.nz = self.knot.size
         self.expand = True
         self._build_model()
@@ -134,6 +144,7 @@ class SpatialCaptureOCP(IpoptOCP):
         self._solvers: dict[bool, Any] = {}
         self._deriv: dict[str, ca.Function] | None = None
         self._fast: dict[int, Any] = {}
+        self._inverse_k: ca.Function | None = None
 
     # ------------------------------------------------------------------ model at R0 = I
     def _build_model(self) -> None:
@@ -265,7 +276,10 @@ class SpatialCaptureOCP(IpoptOCP):
         f_tr2 = ca.Function("reaction_torque_sq", [w_sym, dw_sym], [ca.dot(tr, tr)])
         tr2 = f_tr2.map(K)(z["w"], z["dw"])
         J = ca.sum2(h / 6 * (tr2[:, i0] + 4 * tr2[:, im] + tr2[:, i1]))
-        self.nlp = {"x": ca.vec(Z), "p": Pv, "f": J, "g": G}
+        # the objective is J / J_ref (``cost_scale`` = 1 / J_ref, J_ref: the cost of the initial
+        # guess or of the solution warm started from): J of a near-reactionless redundant arm is
+        # ~1e-4, far below IPOPT's absolute tolerances, which then stop at a poor point
+        self.nlp = {"x": ca.vec(Z), "p": Pv, "f": p["cost_scale"] * J, "g": G}
         vmax = np.where(np.isfinite(self.velocity_limit), self.velocity_limit, np.inf)
         lb = self.knot.full(-np.inf, K, theta=self.lower, tau=-self.effort, dtheta=-vmax)
         ub = self.knot.full(np.inf, K, theta=self.upper, tau=self.effort, dtheta=vmax)
@@ -280,7 +294,7 @@ class SpatialCaptureOCP(IpoptOCP):
     def parameters(self, theta0: np.ndarray, r_ef: np.ndarray, horizon: float,
                    base_pose0: np.ndarray | None = None, dtheta0: np.ndarray | None = None,
                    grasp_velocity: np.ndarray | None = None,
-                   grasp_axis: np.ndarray | None = None) -> np.ndarray:
+                   grasp_axis: np.ndarray | None = None, cost_scale: float = 1.0) -> np.ndarray:
         pose0 = IDENTITY_POSE if base_pose0 is None or len(base_pose0) == 0 \
             else np.asarray(base_pose0, float)
         pose0 = np.r_[pose0[:3], pose0[3:7] / np.linalg.norm(pose0[3:7])]
@@ -290,12 +304,24 @@ class SpatialCaptureOCP(IpoptOCP):
             pose0=pose0, r_ef=np.asarray(r_ef, float)[:3],
             v_ef=np.zeros(3) if grasp_velocity is None else np.asarray(grasp_velocity, float)[:3],
             horizon=[horizon],
-            axis=[0.0, 0.0, 1.0] if grasp_axis is None else np.asarray(grasp_axis, float))
+            axis=[0.0, 0.0, 1.0] if grasp_axis is None else np.asarray(grasp_axis, float),
+            cost_scale=[cost_scale])
+
+    def guess_cost(self, x: np.ndarray, horizon: float) -> float:
+        """J [N^2 m^2 s] of a primal vector (Simpson's rule of |I0 dw + w x I0 w|^2 at the knots)."""
+        z = self.knot.split(np.asarray(x, float).reshape(self.K, self.nz).T)
+        w, dw = z["w"].T, z["dw"].T
+        tr = dw @ self.I0.T + np.cross(w, w @ self.I0.T)
+        tr2 = np.sum(tr**2, axis=1)
+        h = horizon / self.N
+        return float(np.sum(h / 6 * (tr2[0:-1:2] + 4 * tr2[1::2] + tr2[2::2])))
 
     def initial_guess(self, theta0: np.ndarray, theta_f: np.ndarray, horizon: float,
-                      dtheta0: np.ndarray | None = None) -> np.ndarray:
-        """Quintic from (theta0, dtheta0, 0) to (theta_f, 0, 0); base rate from zero momentum, the
-        base attitude integrated (trapezoid, MRP), torques and accelerations by inverse dynamics."""
+                      dtheta0: np.ndarray | None = None,
+                      via: np.ndarray | None = None) -> np.ndarray:
+        """Quintic from (theta0, dtheta0, 0) to (theta_f, 0, 0) (plus ``via`` [rad] at
+        mid-horizon, ``ocp.via_bump``); base rate from zero momentum, the base attitude integrated
+        (trapezoid, MRP), torques and accelerations by inverse dynamics."""
         K, n = self.K, self.n
         s = np.linspace(0, 1, K)
         b = 10 * s**3 - 15 * s**4 + 6 * s**5
@@ -306,10 +332,13 @@ class SpatialCaptureOCP(IpoptOCP):
         dc = 1 - 18 * s**2 + 32 * s**3 - 15 * s**4
         ddc = (-36 * s + 96 * s**2 - 60 * s**3) / horizon
         dthf = np.asarray(theta_f) - np.asarray(theta0)
-        th = (theta0[:, None] + dthf[:, None] * b + v0[:, None] * c)
-        dth = dthf[:, None] * db + v0[:, None] * dc
-        ddth = dthf[:, None] * ddb + v0[:, None] * ddc
-        w, dw, tau, _ = (np.asarray(x) for x in self.f_inverse.map(K)(th, dth, ddth))
+        bump = via_bump(s, horizon, via, n)
+        th = (theta0[:, None] + dthf[:, None] * b + v0[:, None] * c) + bump[0]
+        dth = dthf[:, None] * db + v0[:, None] * dc + bump[1]
+        ddth = dthf[:, None] * ddb + v0[:, None] * ddc + bump[2]
+        if self._inverse_k is None:
+            self._inverse_k = self.f_inverse.map(K)
+        w, dw, tau, _ = (np.asarray(x) for x in self._inverse_k(th, dth, ddth))
         sig = np.zeros((3, K))
         dt = horizon / (K - 1)
         for k in range(1, K):  # small attitude changes: dsigma ~ w / 4
@@ -368,16 +397,21 @@ class SpatialCaptureOCP(IpoptOCP):
                                  solve_time=time.perf_counter() - t_start)
             if theta_f_guess is None:
                 theta_f_guess = ik.theta
-        args: dict[str, Any] = {"p": p, "lbx": self.lbx, "ubx": self.ubx, "lbg": self.lbg,
-                                "ubg": self.ubg}
         warm = isinstance(guess, OCPResult) and guess.w is not None
         if warm:
-            args.update(x0=guess.w, lam_x0=guess.lam_x, lam_g0=guess.lam_g)
-        elif isinstance(guess, np.ndarray):
-            args["x0"] = guess
+            x0 = guess.w
+            j_ref = guess.cost if math.isfinite(guess.cost) else self.guess_cost(x0, horizon)
         else:
-            args["x0"] = self.initial_guess(theta0, theta_f_guess, horizon,
-                                            p[self.par["dtheta0"]])
+            x0 = guess if isinstance(guess, np.ndarray) else self.initial_guess(
+                theta0, theta_f_guess, horizon, p[self.par["dtheta0"]])
+            j_ref = self.guess_cost(x0, horizon)
+        scale = 1.0 / max(j_ref, self.spatial.cost_floor)
+        p[self.par["cost_scale"]] = scale
+        args: dict[str, Any] = {"p": p, "lbx": self.lbx, "ubx": self.ubx, "lbg": self.lbg,
+                                "ubg": self.ubg, "x0": x0}
+        if warm and self.warm_start_duals:
+            ratio = scale / guess.cost_scale  # multipliers are proportional to the objective
+            args.update(lam_x0=guess.lam_x * ratio, lam_g0=guess.lam_g * ratio)
         solver = self._solver(warm)
         sol = solver(**args)
         res = self._result(sol, solver.stats(), p, horizon)
@@ -405,8 +439,10 @@ class SpatialCaptureOCP(IpoptOCP):
         dv = np.column_stack([np.zeros((K, 3)), dw, z["ddtheta"].T])  # base accel. not computed
         tau_r = dw_b @ self.I0.T + np.cross(w_b, w_b @ self.I0.T)
         status, reason, iters, txt = self._classify(sol, stats, wv, horizon)
+        scale = float(p[self.par["cost_scale"]][0])
         res = OCPResult(status=status, reason=reason, t=np.linspace(0.0, horizon, K), q=q, v=v,
-                        dv=dv, tau=z["tau"].T, tau_r=tau_r, cost=float(sol["f"]),
+                        dv=dv, tau=z["tau"].T, tau_r=tau_r, cost=float(sol["f"]) / scale,
+                        cost_scale=scale,
                         iterations=iters, ipopt_status=txt, w=wv,
                         lam_x=np.asarray(sol["lam_x"]).ravel(),
                         lam_g=np.asarray(sol["lam_g"]).ravel(), nbq=7)
@@ -416,8 +452,9 @@ class SpatialCaptureOCP(IpoptOCP):
                        base_pose0: np.ndarray | None = None, dtheta0: np.ndarray | None = None,
                        **kw: Any) -> tuple[OCPResult, list[OCPResult]]:
         """Cold solves from up to ``max_branches`` IK solutions of the final position (system COM
-        fixed, attitude of t0; a redundant arm has a continuum: the solutions nearest theta0 and
-        the most distinct ones are tried); keeps the feasible solution of least cost."""
+        fixed, attitude of t0; a redundant arm has a continuum of them: the distinct converged
+        solutions from the IK seeds), screened by the cost of their initial guesses; keeps the
+        feasible solution of least cost."""
         t_start = time.perf_counter()
         bad = self._invalid(theta0, r_ef, horizon, base_pose0, dtheta0)
         if bad is not None:
@@ -430,21 +467,31 @@ class SpatialCaptureOCP(IpoptOCP):
             return OCPResult("out_of_reach", f"grasp point {np.asarray(r_ef)[:3]} m is outside the "
                              "reach of the arm (no IK solution inside the joint limits with the "
                              "system COM fixed)", solve_time=time.perf_counter() - t_start), []
-        chosen = [branches[0]]
-        for _ in branches[1:]:  # farthest-point selection among the rest
-            if len(chosen) >= self.spatial.max_branches:
-                break
-            far = max(branches, key=lambda b: min(np.linalg.norm(b.theta - c.theta)
-                                                  for c in chosen))
-            if min(np.linalg.norm(far.theta - c.theta) for c in chosen) < 1e-3:
-                break
-            chosen.append(far)
+        # cheap screening: the quintic guess towards every branch and its cost J; the
+        # ``max_branches`` cheapest are solved from the cheapest up, and a branch whose guess costs
+        # more than ``branch_screen_ratio`` times the cheapest is skipped once one has converged
+        # (measured on the servicer: the nearest branch's guess costs 0.6 N^2 m^2 s and its optimum
+        # 2.3e-4, farther branches' guesses 4.8-22 and their optima 6e-3-566)
+        dth0 = p[self.par["dtheta0"]]
+        guesses = [self.initial_guess(th0, br.theta, horizon, dth0) for br in branches]
+        costs = np.array([self.guess_cost(x, horizon) for x in guesses])
+        order = list(np.argsort(costs, kind="stable")[:self.spatial.max_branches])
         results = []
-        for i, br in enumerate(chosen):
-            r = self.solve(theta0, r_ef, horizon, base_pose0, dtheta0, theta_f_guess=br.theta,
-                           check_reach=False, **kw)
-            r.branch = i
+        for i in order:
+            if any(r.ok for r in results) and \
+                    costs[i] > self.spatial.branch_screen_ratio * costs[order[0]]:
+                break
+            r = self.solve(theta0, r_ef, horizon, base_pose0, dtheta0, guess=guesses[i],
+                           theta_f_guess=branches[i].theta, check_reach=False, **kw)
+            r.branch = int(i)
             results.append(r)
+
+        def from_via(via: np.ndarray, theta_f: np.ndarray) -> OCPResult:
+            x0 = self.initial_guess(th0, theta_f, horizon, dth0, via)
+            return self.solve(theta0, r_ef, horizon, base_pose0, dtheta0, guess=x0,
+                              theta_f_guess=theta_f, check_reach=False, **kw)
+
+        self._via_starts(results, {i: br.theta for i, br in enumerate(branches)}, from_via)
         ok = [r for r in results if r.ok]
         total = time.perf_counter() - t_start
         if ok:
