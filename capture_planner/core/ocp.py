@@ -30,6 +30,11 @@ subexpression elimination (Hessian 190 k -> 61 k SX instructions at N = 20), and
 Mehrotra's predictor-corrector with the adaptive barrier (9 iterations median instead of 14, and no
 feasible sample lost to the warm-start iteration limit).
 
+Globalisation (bench/bench_globalisation.py): the nominal solve starts once per IK branch and then
+``via_starts`` times through mid-horizon via points towards the best branch's final joint angles
+(different paths to the same final configuration: 2.85 against 2.57 N^2 m^2 s in one scenario);
+20 of 20 random scenarios end within 1 % of the best of 10 random starts (19 of 20 without).
+
 The boundary data, the initial base pose and the horizon are NLP *parameters*: one solver object
 is built per (model, intervals) and reused for every boundary sample (warm started).
 The free root joint (6-DOF base) has its own transcription: ``ocp_spatial.SpatialCaptureOCP``

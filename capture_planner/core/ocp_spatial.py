@@ -29,6 +29,25 @@ Transcription (the lessons of the planar one, bench/bench_planner.py):
   [0; tau] (generalised forces of Kane's form, never the Schur-complement-reduced model).
 * tau_r = I0 dw_b + w_b x I0 w_b in base axes (Euler's equation of the base: only the arm acts on
   it), so the cost is a quadratic in decision variables (Simpson's rule).
+
+Solving (bench/bench_planner.py --spatial, 7-joint servicer, N = 12):
+
+* The objective is J / J_ref, J_ref the cost of the initial guess (cold) or of the solution warm
+  started from (an NLP parameter): a redundant arm moves almost reactionlessly (J ~ 1e-4
+  N^2 m^2 s against ~0.6 for the smooth guess), far below IPOPT's absolute tolerances.
+* Warm starts reuse the previous primal point only (cold barrier options): with the previous
+  multipliers (bound push 1e-3, mu_init 1e-5) 3 of 8 perturbed problems converged within 80
+  iterations, without them 8 of 8 (228 bound multipliers of the nominal are nonzero, most of
+  them at joint rate limits, and the active set moves with the boundary).
+* Cold solves screen the IK branches by the cost of their quintic guesses (cheap: inverse
+  dynamics at the knots) and solve the cheapest ``max_branches``.
+* Where the time goes: an IPOPT iteration costs ~23 ms of CPU, of which the exact Lagrangian
+  Hessian (1.5 M SX instructions: 67 k per knot for the Kane path constraints) ~9 ms, the
+  constraint Jacobian (0.7 M) ~4 ms, MUMPS and IPOPT ~10 ms (inertia corrections: the Hessian
+  is indefinite); a warm solve takes ~45 iterations.  Measured and not kept: generated C of
+  the expanded Hessian (35 MB of source: not compiled in minutes), a serialised solver (217 MB,
+  loading slower than building), a limited-memory Hessian (warm starts ran 300 iterations
+  without converging, before the normalisation).
 """
 
 from __future__ import annotations
