@@ -32,9 +32,9 @@ Transcription (the lessons of the planar one, bench/bench_planner.py):
 
 Solving (bench/bench_planner.py --spatial, 7-joint servicer, N = 12):
 
-* The objective is J / J_ref, J_ref the cost of the initial guess (cold) or of the solution warm
-  started from (an NLP parameter): a redundant arm moves almost reactionlessly (J ~ 1e-4
-  N^2 m^2 s against ~0.6 for the smooth guess), far below IPOPT's absolute tolerances.
+* Warm starts normalise the objective by the cost of the solution they start from (J / J_ref, an
+  NLP parameter; cold solves: J): a redundant arm moves almost reactionlessly (J ~ 1e-4 N^2 m^2 s
+  against ~0.6 for the smooth guess), far below IPOPT's absolute tolerances.
 * Warm starts reuse the previous primal point only (cold barrier options): with the previous
   multipliers (bound push 1e-3, mu_init 1e-5) 3 of 8 perturbed problems converged within 80
   iterations, without them 8 of 8 (228 bound multipliers of the nominal are nonzero, most of
@@ -295,9 +295,9 @@ class SpatialCaptureOCP(IpoptOCP):
         f_tr2 = ca.Function("reaction_torque_sq", [w_sym, dw_sym], [ca.dot(tr, tr)])
         tr2 = f_tr2.map(K)(z["w"], z["dw"])
         J = ca.sum2(h / 6 * (tr2[:, i0] + 4 * tr2[:, im] + tr2[:, i1]))
-        # the objective is J / J_ref (``cost_scale`` = 1 / J_ref, J_ref: the cost of the initial
-        # guess or of the solution warm started from): J of a near-reactionless redundant arm is
-        # ~1e-4, far below IPOPT's absolute tolerances, which then stop at a poor point
+        # the objective is J / J_ref (``cost_scale`` = 1 / J_ref, J_ref the cost of the solution
+        # warm started from, 1 cold): J of a near-reactionless redundant arm is ~1e-4, far below
+        # IPOPT's absolute tolerances
         self.nlp = {"x": ca.vec(Z), "p": Pv, "f": p["cost_scale"] * J, "g": G}
         vmax = np.where(np.isfinite(self.velocity_limit), self.velocity_limit, np.inf)
         lb = self.knot.full(-np.inf, K, theta=self.lower, tau=-self.effort, dtheta=-vmax)
@@ -419,12 +419,13 @@ class SpatialCaptureOCP(IpoptOCP):
         warm = isinstance(guess, OCPResult) and guess.w is not None
         if warm:
             x0 = guess.w
-            j_ref = guess.cost if math.isfinite(guess.cost) else self.guess_cost(x0, horizon)
         else:
             x0 = guess if isinstance(guess, np.ndarray) else self.initial_guess(
                 theta0, theta_f_guess, horizon, p[self.par["dtheta0"]])
-            j_ref = self.guess_cost(x0, horizon)
-        scale = 1.0 / max(j_ref, self.spatial.cost_floor)
+        # warm from a solution: J normalised by its cost; cold: J itself (normalising by the
+        # guess's cost, ~0.6 on the servicer, changed nothing but one branch's local optimum)
+        scale = 1.0 / max(guess.cost, self.spatial.cost_floor) \
+            if warm and guess.ok and math.isfinite(guess.cost) else 1.0
         p[self.par["cost_scale"]] = scale
         args: dict[str, Any] = {"p": p, "lbx": self.lbx, "ubx": self.ubx, "lbg": self.lbg,
                                 "ubg": self.ubg, "x0": x0}
