@@ -43,11 +43,19 @@ def _free_port() -> int:
 
 
 def _listening(port: int) -> list[str]:
-    """Local addresses of this process's TCP sockets listening on ``port``."""
+    """Local addresses of the TCP sockets of this process and its children (the suite runs the
+    live view in a process of its own) listening on ``port``."""
     import psutil
 
-    return [c.laddr.ip for c in psutil.Process().net_connections(kind="tcp")
-            if c.status == psutil.CONN_LISTEN and c.laddr.port == port]
+    me = psutil.Process()
+    out = []
+    for proc in [me, *me.children(recursive=True)]:
+        try:
+            out += [c.laddr.ip for c in proc.net_connections(kind="tcp")
+                    if c.status == psutil.CONN_LISTEN and c.laddr.port == port]
+        except psutil.Error:  # a child that just exited
+            pass
+    return out
 
 
 async def _client(port: int, deadline: float) -> dict[str, Any]:

@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 import rclpy
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile
@@ -91,7 +92,11 @@ class LiveView(Node):
                                                     context=self._context)
             self.logged[topic] = 0
             self.create_subscription(spec.msg_type, topic, self._make_callback(topic),
-                                     _live_qos(spec.qos), raw=True)
+                                     _live_qos(spec.qos), raw=True,
+                                     # no QoS event handlers: each is a waitable the executor
+                                     # rebuilds into its wait set on every message
+                                     event_callbacks=SubscriptionEventCallbacks(
+                                         use_default_callbacks=False))
         self._frames = _FrameTracker(scenario, self._context) if scenario is not None else None
         self.server = foxglove.start_server(name="capture_planner", host=host, port=port,
                                             context=self._context,

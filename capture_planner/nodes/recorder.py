@@ -48,6 +48,7 @@ from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import QoSProfile
@@ -59,6 +60,11 @@ from capture_planner.bag import DEFAULT_CHUNK_SIZE, BagWriter
 from capture_planner.cli_flags import add_output
 
 _STOP = object()
+#: rclpy gives every subscription QoS event handlers (incompatible QoS / type warnings) unless
+#: told otherwise; each is a waitable the Python executor adds to its wait set on every wake-up.
+#: With one subscription per suite topic they made up a third of the recorder's CPU per message
+#: (bench/profile_suite.py); the matched publishers per topic are on /diagnostics instead.
+_NO_EVENT_HANDLERS = SubscriptionEventCallbacks(use_default_callbacks=False)
 
 
 def parse_topic_args(entries: Iterable[str]) -> dict[str, str]:
@@ -216,7 +222,8 @@ class Recorder(LifecycleNode):
             profile = spec.qos if spec is not None else STATE_QOS
             name = spec.name if topic in TOPICS else topic
             sub = self.create_subscription(message_class(typ), name,
-                                           lambda *a: None, recorder_qos(profile), raw=True)
+                                           lambda *a: None, recorder_qos(profile), raw=True,
+                                           event_callbacks=_NO_EVENT_HANDLERS)
             resolved = sub.topic_name
             self.topic_types[resolved] = typ
             self._received[resolved] = self._written[resolved] = 0

@@ -244,6 +244,7 @@ def run_suite(config: str | Path | None = None, bag: str | Path | None = None,
         list(extra_ros_args or []) + MANAGED_ARGS
     sim_args = [] if publish_clock else ["-p", "publish_clock:=false"]
     children: list[subprocess.Popen] = []
+    live_proc: subprocess.Popen | None = None
     nodes: list[Any] = []
     spinner = NodeSpinner(ctx, executor)
     try:
@@ -251,11 +252,8 @@ def run_suite(config: str | Path | None = None, bag: str | Path | None = None,
         monitor_node = Node("capture_suite", context=ctx, namespace=namespace)
         monitor = _Monitor(monitor_node, progress)
         nodes += [recorder, monitor_node]
-        if live:  # the live view (Foxglove WebSocket); closed with the other nodes
-            from capture_planner.nodes.live_view import LiveView
-
-            nodes.append(LiveView(host=live_host, port=live_port, scenario=scenario, context=ctx,
-                                  namespace=namespace))
+        if live:  # the live view (Foxglove WebSocket) in a process of its own
+            live_proc = _start_live_view(config, live_host, live_port, namespace, quiet)
         if processes:
             for name, module in NODE_MODULES.items():
                 args = [sys.executable, "-m", module, *cli, *sim_args] \
@@ -280,9 +278,14 @@ def run_suite(config: str | Path | None = None, bag: str | Path | None = None,
         # recorder and the nodes see each other (no lost messages): activate, the simulator last.
         manager = LifecycleManager(monitor_node, READY_NODES,
                                    check=lambda: _startup_failure(monitor, children))
-        _start_nodes(manager, monitor,
-                     lambda: _wait_for_graph(recorder, monitor_node, timeout=60.0,
-                                             check=manager.check, with_clock=publish_clock))
+
+        def wait_for_graph() -> None:  # and for the live view, so a viewer sees sim time 0
+            _wait_for_graph(recorder, monitor_node, timeout=60.0, check=manager.check,
+                            with_clock=publish_clock)
+            if live_proc is not None:
+                _wait_live_view(live_proc, live_host, live_port, timeout=60.0)
+
+        _start_nodes(manager, monitor, wait_for_graph)
         deadline = time.monotonic() + timeout
         while not monitor.done.is_set() and time.monotonic() < deadline:
             monitor.done.wait(0.2)
@@ -302,10 +305,10 @@ def run_suite(config: str | Path | None = None, bag: str | Path | None = None,
     except Exception as exc:
         result.error = f"{type(exc).__name__}: {exc}"
     finally:
-        for c in children:
+        for c in children + ([live_proc] if live_proc is not None else []):
             if c.poll() is None:
                 c.send_signal(signal.SIGINT)
-        for c in children:
+        for c in children + ([live_proc] if live_proc is not None else []):
             try:
                 c.wait(timeout=10)
             except subprocess.TimeoutExpired:
@@ -336,6 +339,43 @@ def run_suite(config: str | Path | None = None, bag: str | Path | None = None,
 READY_NODES = ("target_estimator", "capture_time", "planner", "dynamics_sim")
 #: Activated last: its activation starts sim time.
 CLOCK_NODE = "dynamics_sim"
+
+
+def _start_live_view(config: Path, host: str, port: int, namespace: str,
+                     quiet: bool) -> subprocess.Popen:
+    """The ``live_view`` node in a process of its own: the Foxglove server, its raw
+    subscriptions to every topic and their executor cost about as much CPU as the recorder
+    (``bench/profile_suite.py --live``); in the suite's process they would share its GIL with
+    the simulator and the estimator.  It dies with the suite (parent-death signal)."""
+    from capture_planner.core.lifeline import preexec_die_with_parent
+
+    args = [sys.executable, "-m", "capture_planner.nodes.live_view", "--host", host, "--port",
+            str(port), "--config", str(config)]
+    if namespace:
+        args += ["--ros-args", "-r", f"__ns:={namespace}"]
+    return subprocess.Popen(args, env=dict(os.environ),
+                            stdout=subprocess.DEVNULL if quiet else None,
+                            stderr=subprocess.DEVNULL if quiet else None,
+                            preexec_fn=preexec_die_with_parent)
+
+
+def _wait_live_view(proc: subprocess.Popen, host: str, port: int, timeout: float) -> None:
+    """Wait until the live view's server accepts connections (its subscriptions exist by then),
+    so a viewer sees the run from its first sim second."""
+    import socket
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise NodeStartError("live_view", f"live view exited with code {proc.returncode} "
+                                 f"(is port {port} on {host} free?)")
+        try:
+            with socket.create_connection((host if host not in ("0.0.0.0", "::") else
+                                           "127.0.0.1", port), timeout=0.5):
+                return
+        except OSError:
+            time.sleep(0.1)
+    raise RuntimeError(f"live view not listening on {host}:{port} within {timeout:.0f} s")
 
 
 class NodeStartError(RuntimeError):
