@@ -26,6 +26,7 @@ import json
 import os
 import socket
 import statistics
+import sys
 import tempfile
 import threading
 import time
@@ -105,25 +106,84 @@ class _Client:
                     self.received += 1
 
 
-def one_run(config: str, folder: Path, variant: str, domain: int, paced: bool) -> tuple[float, Path,
-                                                                                        int]:
+def _client_main(port: int) -> None:
+    """``--client PORT``: a subscribing client in a process of its own (a viewer does not share
+    the suite's GIL); runs until stdin closes, then prints the number of messages received."""
+    client = _Client(port)
+    sys.stdin.read()
+    client.stop.set()
+    client.thread.join(5.0)
+    print(client.received, flush=True)
+
+
+def _suite_cpu() -> tuple[float, float]:
+    """CPU seconds so far of this process (the suite) and of its live-view child process."""
+    import psutil
+
+    me = psutil.Process()
+    t = me.cpu_times()
+    live = 0.0
+    for c in me.children(recursive=True):
+        try:
+            if "capture_planner.nodes.live_view" in " ".join(c.cmdline()):
+                ct = c.cpu_times()
+                live += ct.user + ct.system
+        except psutil.Error:
+            pass
+    return t.user + t.system, live
+
+
+def one_run(config: str, folder: Path, variant: str, domain: int, paced: bool
+            ) -> tuple[float, Path, int, float, float]:
+    """(real-time factor, bag, messages the client received, suite process CPU [ms per sim s],
+    live-view process CPU [ms per sim s])."""
+    import subprocess
+
     bag = folder / f"{variant}-{time.monotonic_ns()}.mcap"
     extra = [] if paced else ["-p", "sim.real_time_factor:=1000.0"]
     if variant == "baseline":
         extra += ["-p", "viz.scene_rate:=0.0"]
     live = variant == "scene+live"
     port = _free_port()
-    client = _Client(port) if live else None
+    client = subprocess.Popen([sys.executable, __file__, "--client", str(port)],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True) \
+        if live else None
+    live_cpu = [0.0]
+    done = threading.Event()
+
+    def watch() -> None:  # the live-view process's CPU, until it exits with the run
+        while not done.wait(0.5):
+            live_cpu[0] = max(live_cpu[0], _suite_cpu()[1])
+
+    watcher = threading.Thread(target=watch, daemon=True)
+    watcher.start()
+    cpu0 = _suite_cpu()[0]
     result = run_suite(config, bag, domain_id=domain, timeout=240.0, quiet=True,
                        extra_ros_args=extra, live=live, live_port=port)
+    cpu1 = _suite_cpu()[0]
+    done.set()
+    watcher.join()
     received = 0
     if client is not None:
-        client.stop.set()
-        client.thread.join(5.0)
-        received = client.received
+        out, _ = client.communicate("", timeout=20)
+        received = int(out.strip() or 0)
     if result.error:
         print(f"  ({variant}: {result.error})")
-    return achieved_rtf(bag), bag, received
+    sim = achieved_sim_span(bag)
+    return (achieved_rtf(bag), bag, received, (cpu1 - cpu0) * 1e3 / sim,
+            live_cpu[0] * 1e3 / sim)
+
+
+def achieved_sim_span(bag: Path) -> float:
+    """Sim seconds over the bag's /clock."""
+    from rclpy.serialization import deserialize_message
+    from rosgraph_msgs.msg import Clock
+
+    last = 0.0
+    for m in BagReader(bag).messages(topics=["/clock"]):
+        c = deserialize_message(m.data, Clock).clock
+        last = c.sec + c.nanosec * 1e-9
+    return last
 
 
 def scene_share_of_a_tick(config: str, ticks: int = 400) -> tuple[float, float]:
@@ -192,25 +252,39 @@ def main() -> None:
     p.add_argument("--config", default="config/paper_table1.yaml")
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--domain", type=int, default=187)
+    p.add_argument("--client", type=int, default=None, help=argparse.SUPPRESS)
     args = p.parse_args()
+    if args.client is not None:
+        _client_main(args.client)
+        return
+    print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     variants = ("baseline", "scene", "scene+live")
     rtf: dict[str, list[float]] = {v: [] for v in variants}
+    cpu: dict[str, list[float]] = {v: [] for v in variants}
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         print(f"(a) suite real-time factor, unpaced simulator, {args.repeats} run(s) per variant "
               "(alternating)")
         for r in range(args.repeats):
             for v in variants:
-                f, _, received = one_run(args.config, folder, v, args.domain, paced=False)
+                f, _, received, suite_ms, live_ms = one_run(args.config, folder, v, args.domain,
+                                                            paced=False)
                 rtf[v].append(f)
-                extra = f", client received {received} messages" if v == "scene+live" else ""
-                print(f"  run {r + 1} {v:11s}: {f:6.2f}x{extra}")
+                cpu[v].append(suite_ms)
+                extra = (f", client received {received} messages, live-view process "
+                         f"{live_ms:.0f} ms CPU per sim s") if v == "scene+live" else ""
+                print(f"  run {r + 1} {v:11s}: {f:6.2f}x, suite process {suite_ms:.0f} ms CPU per "
+                      f"sim s{extra}  (load {os.getloadavg()[0]:.2f})")
         base = statistics.median(rtf["baseline"])
+        base_cpu = statistics.median(cpu["baseline"])
         for v in variants:
             med = statistics.median(rtf[v])
             cost = 1.0 - med / base
+            cpu_cost = statistics.median(cpu[v]) / base_cpu - 1.0
             print(f"  {v:11s}: median {med:6.2f}x, cost vs baseline {cost * 100:+5.1f} % "
-                  f"(goal <= {RTF_COST_GOAL * 100:.0f} %: ratio {cost / RTF_COST_GOAL:+.2f})")
+                  f"(goal <= {RTF_COST_GOAL * 100:.0f} %: ratio {cost / RTF_COST_GOAL:+.2f}); "
+                  f"suite process CPU per sim s {cpu_cost * 100:+5.1f} % (ratio "
+                  f"{cpu_cost / RTF_COST_GOAL:+.2f})")
         tick_ms, scene_ms = scene_share_of_a_tick(args.config)
         rate = load_scenario(args.config)["viz.scene_rate"]
         per_tick = scene_ms * min(1.0, rate / 10.0)
@@ -218,7 +292,7 @@ def main() -> None:
               f"{scene_ms:.2f} ms, at viz.scene_rate {rate:g} Hz {per_tick:.2f} ms per tick "
               f"(+{per_tick / tick_ms * 100:.0f} % of the simulator's work)")
         print("(b) animation of the paper run (paced, configured factor)")
-        _, bag, _ = one_run(args.config, folder, "scene", args.domain, paced=True)
+        _, bag, _, _, _ = one_run(args.config, folder, "scene", args.domain, paced=True)
         from capture_planner.viz.animate import animate_bag, load_animation
 
         times = []

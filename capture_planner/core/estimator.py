@@ -565,15 +565,15 @@ def _expm(a: np.ndarray) -> np.ndarray:
     """Matrix exponential: Taylor series for the small arguments of one filter step (|a| <= 0.5:
     20 terms bound the truncation below 1e-16 relative; ~20x cheaper than a Pade expm at 24x24),
     scipy's expm otherwise."""
-    norm = float(np.max(np.sum(np.abs(a), axis=1)))
+    norm = float(np.abs(a).sum(axis=1).max())
     if norm > 0.5:
         return expm(a)
     out = np.eye(a.shape[0])
     term = np.eye(a.shape[0])
-    for k in range(1, 21):
+    for k in range(1, 21):  # (array methods, not np.max & co.: their wrappers cost more here)
         term = term @ a / k
         out += term
-        if float(np.max(np.abs(term))) <= 1e-17 * float(np.max(np.abs(out))):
+        if float(np.abs(term).max()) <= 1e-17 * float(np.abs(out).max()):
             break
     return out
 

@@ -30,6 +30,7 @@ chosen step).
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
@@ -38,6 +39,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from .numeric import FastFunction
 from .rotations import (  # noqa: F401  (re-exported: the project's one quaternion helper)
     quat_conjugate,
     quat_from_axis_angle,
@@ -287,9 +289,19 @@ def grasp_kinematics(position: np.ndarray, orientation: np.ndarray, velocity: np
     return r, v
 
 
+def _smallest_moment(props: TargetProperties) -> float:
+    """Smallest principal moment [kg m^2], computed once per (immutable) properties object: the
+    estimator propagates at the sensor rate, and an eigen-decomposition per call was a tenth of
+    its update."""
+    lam = props.__dict__.get("_lambda_min")
+    if lam is None:
+        lam = props.__dict__["_lambda_min"] = float(np.linalg.eigvalsh(props.inertia)[0])
+    return lam
+
+
 def max_angular_rate(state: TargetState, props: TargetProperties) -> float:
     """Upper bound of |w(t)| along the torque-free motion [rad/s]: sqrt(2 T / lambda_min)."""
-    lam_min = float(np.linalg.eigvalsh(props.inertia)[0])
+    lam_min = _smallest_moment(props)
     w = state.angular_velocity
     return max(float(np.linalg.norm(w)), math.sqrt(2.0 * rotational_energy(state, props) / lam_min))
 
@@ -344,6 +356,18 @@ def _step_function() -> ca.Function:
     return ca.Function("target_rk8_step", [x, p, h], [xn])
 
 
+_THREAD_LOCAL = threading.local()
+
+
+def _single_step() -> FastFunction:
+    """The RK8 step through CasADi's buffer interface (~70 us less per call than
+    ``Function.__call__``); one wrapper per thread (a wrapper owns its buffers)."""
+    f = getattr(_THREAD_LOCAL, "rk8_step", None)
+    if f is None:
+        f = _THREAD_LOCAL.rk8_step = FastFunction(_step_function())
+    return f
+
+
 @lru_cache(maxsize=64)
 def _accum_function(n: int) -> ca.Function:
     """``n`` chained steps in one call (``mapaccum``): (x0, p, h[1 x n]) -> states [7 x n]."""
@@ -360,7 +384,13 @@ _MAX_ACCUM = 4096
 
 
 def _params(props: TargetProperties) -> np.ndarray:
-    return np.r_[props.inertia.ravel(), props.inertia_inv.ravel()]
+    """[I, I^-1] row-major, once per (immutable) properties object (read-only array)."""
+    p = props.__dict__.get("_rk8_params")
+    if p is None:
+        p = np.concatenate([props.inertia.ravel(), props.inertia_inv.ravel()])
+        p.setflags(write=False)
+        props.__dict__["_rk8_params"] = p
+    return p
 
 
 def integrate_nodes(x0: np.ndarray, props: TargetProperties, steps: np.ndarray) -> np.ndarray:
@@ -502,6 +532,14 @@ def propagate(state: TargetState, props: TargetProperties, times: Sequence[float
     h = integration_step(state, props) if step is None else float(step)
     if not (math.isfinite(h) and h > 0):
         raise TargetValidationError(f"propagate: step must be > 0 s (got {step!r})")
+    if t.size == 1 and 0.0 <= float(t[0]) < h:
+        # One partial step (the estimator's and the simulator's case, at the sensor rate): the
+        # same RK8 step as below, without the node bookkeeping.
+        xs = _single_step()(state.vector(), _params(props), float(t[0]))[0].reshape(1, 7)
+        pos = state.position + t[:, None] * state.velocity
+        return TargetTrajectory(times=t, position=pos, orientation=xs[:, :4],
+                                velocity=state.velocity.reshape(1, 3).copy(),
+                                angular_velocity=xs[:, 4:])
     x = np.empty((t.size, 7))
     for sign in (1.0, -1.0):
         sel = t >= 0 if sign > 0 else t < 0
