@@ -63,6 +63,44 @@ def scene_to_msg(primitives: Iterable[Any], stamp: float, frame_id: str = WORLD)
     return MarkerArray(markers=[primitive_to_marker(p, stamp, frame_id) for p in primitives])
 
 
+class SceneMessages:
+    """``scene_to_msg`` for one publisher that sends the same markers again and again (the
+    simulator's scene at ``viz.scene_rate``): each (namespace, id) keeps its Marker, whose fixed
+    fields (frame, namespace, id, type, action, colour) are set once; a new scene only writes
+    stamp, pose, scale and points.  About a third of ``scene_to_msg``'s cost, and the same
+    message.  The returned MarkerArray is only valid until the next ``build`` (publish it
+    first: rclpy serializes it in ``publish``)."""
+
+    def __init__(self, frame_id: str = WORLD) -> None:
+        self.frame_id = frame_id
+        self._markers: dict[tuple[str, int], tuple[Marker, int, tuple[float, ...]]] = {}
+
+    def build(self, primitives: Iterable[Any], stamp: float) -> MarkerArray:
+        time_msg = to_time_msg(stamp)
+        out = []
+        for p in primitives:
+            key = (p.ns, int(p.id))
+            kept = self._markers.get(key)
+            look = (int(p.shape), tuple(p.color))
+            if kept is None or kept[1:] != look:  # new, or drawn differently: a fresh Marker
+                m = primitive_to_marker(p, stamp, self.frame_id)
+                self._markers[key] = (m, *look)
+                out.append(m)
+                continue
+            m = kept[0]
+            m.header.stamp = time_msg
+            pos = m.pose.position
+            pos.x, pos.y, pos.z = np.asarray(p.position, float).tolist()
+            q = m.pose.orientation
+            q.x, q.y, q.z, q.w = np.asarray(p.orientation, float).tolist()
+            sc = m.scale
+            sc.x, sc.y, sc.z = np.asarray(p.scale, float).tolist()
+            if p.points is not None:
+                m.points = [_point(xyz) for xyz in map(tuple, np.asarray(p.points, float).tolist())]
+            out.append(m)
+        return MarkerArray(markers=out)
+
+
 def markers_by_key(msg: MarkerArray) -> dict[tuple[str, int], Marker]:
     """The markers of an array by (namespace, id)."""
     return {(m.ns, m.id): m for m in msg.markers}
@@ -83,5 +121,5 @@ def marker_orientation(m: Marker) -> np.ndarray:
     return np.array([q.x, q.y, q.z, q.w])
 
 
-__all__ = ["primitive_to_marker", "scene_to_msg", "markers_by_key", "marker_points",
+__all__ = ["primitive_to_marker", "scene_to_msg", "SceneMessages", "markers_by_key", "marker_points",
            "marker_position", "marker_orientation"]

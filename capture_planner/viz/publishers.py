@@ -12,7 +12,7 @@ from rclpy.node import Node
 from std_msgs.msg import String
 
 from capture_msgs_py import TOPICS, odometry_from_msg, time_to_seconds
-from capture_msgs_py.scene import scene_to_msg
+from capture_msgs_py.scene import SceneMessages, scene_to_msg
 from capture_msgs_py.topics import CAPTURE_PREDICTION, ROBOT_DESCRIPTION, SCENE
 from capture_planner.core.config import Scenario
 from capture_planner.core.dynamics import FreeFloatingDynamics
@@ -51,6 +51,7 @@ class TruthScenePublisher:
         self.next_t = -np.inf
         self.scene = TruthScene(scenario, dynamics) if self.period is not None else None
         self.pub = _publisher(node, SCENE) if self.period is not None else None
+        self.messages = SceneMessages()
         self.description = _publisher(node, ROBOT_DESCRIPTION)
         urdf = scenario.resolve_path(scenario["scenario.urdf"])
         self.description.publish(String(data=urdf.read_text()))
@@ -65,7 +66,7 @@ class TruthScenePublisher:
         tgt = world.target
         prims = self.scene.build(base_pose, theta, tgt.position, tgt.orientation,
                                  trail=world.t >= world.t0 - 1e-9)
-        self.pub.publish(scene_to_msg(prims, world.t))
+        self.pub.publish(self.messages.build(prims, world.t))
 
 
 class PlanScenePublisher:
