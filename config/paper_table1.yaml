@@ -59,7 +59,7 @@
       plan_ahead: 5.0            # first plan from 5 s before t0; replans during the approach follow
     sim:
       rate: 200.0
-      real_time_factor: 5.0      # the simulator alone runs > 20x (bench/bench_suite.py); 5x leaves the other nodes their share of the GIL
+      real_time_factor: 2.0      # what the suite reaches on a 2-core machine (README: where the CPU goes); the simulator alone runs > 20x
       observation_time: 40.0     # observe the target for 40 s before t0 (8 s wall at 5x)
       sensor_noise: 0.02         # position noise of the simulated pose sensor (Sec. 5.3: 2 cm)
       sensor_rate: 50.0          # 2000 measurements before t0: about 1 mm on the target's COM
