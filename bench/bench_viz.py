@@ -148,30 +148,25 @@ def one_run(config: str, folder: Path, variant: str, domain: int, paced: bool
     client = subprocess.Popen([sys.executable, __file__, "--client", str(port)],
                               stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True) \
         if live else None
-    live_cpu = [0.0]
-    done = threading.Event()
+    # CPU while sim time runs (start-up excluded: it builds every node's model, the same in
+    # every variant): from the first progress line (sim time 0) to the outcome's.
+    marks: list[tuple[float, float, float]] = []  # (sim time, suite CPU, live-view CPU)
 
-    def watch() -> None:  # the live-view process's CPU, until it exits with the run
-        while not done.wait(0.5):
-            live_cpu[0] = max(live_cpu[0], _suite_cpu()[1])
+    def progress(line: str) -> None:
+        sim_t = float(line.split("sim time")[1].split("s")[0])
+        marks.append((sim_t, *_suite_cpu()))
 
-    watcher = threading.Thread(target=watch, daemon=True)
-    watcher.start()
-    cpu0 = _suite_cpu()[0]
     result = run_suite(config, bag, domain_id=domain, timeout=240.0, quiet=True,
-                       extra_ros_args=extra, live=live, live_port=port)
-    cpu1 = _suite_cpu()[0]
-    done.set()
-    watcher.join()
+                       extra_ros_args=extra, live=live, live_port=port, progress=progress)
     received = 0
     if client is not None:
         out, _ = client.communicate("", timeout=20)
         received = int(out.strip() or 0)
     if result.error:
         print(f"  ({variant}: {result.error})")
-    sim = achieved_sim_span(bag)
-    return (achieved_rtf(bag), bag, received, (cpu1 - cpu0) * 1e3 / sim,
-            live_cpu[0] * 1e3 / sim)
+    (s0, c0, l0), (s1, c1, l1) = marks[0], marks[-1]
+    sim = max(s1 - s0, 1e-9)
+    return achieved_rtf(bag), bag, received, (c1 - c0) * 1e3 / sim, (l1 - l0) * 1e3 / sim
 
 
 def achieved_sim_span(bag: Path) -> float:
