@@ -195,7 +195,7 @@ def scene_share_of_a_tick(config: str, ticks: int = 400) -> tuple[float, float]:
         pose_stamped_to_msg,
         wrench_stamped_to_msg,
     )
-    from capture_msgs_py.scene import scene_to_msg
+    from capture_msgs_py.scene import SceneMessages
     from capture_planner.core.config import load_scenario
     from capture_planner.core.planning import CapturePlanner, PlanRequest
     from capture_planner.core.target import rot_to_quat
@@ -210,6 +210,7 @@ def scene_share_of_a_tick(config: str, ticks: int = 400) -> tuple[float, float]:
     world.command(JointTrajectoryCommand(start=0.0, times=plan.t, positions=plan.theta,
                                          velocities=plan.theta_dot, efforts=plan.tau))
     scene = TruthScene(s, world.dyn)
+    messages = SceneMessages()  # as the simulator's scene publisher converts
     steps = round(0.1 / world.dt)
     tick = scene_t = 0.0
     for _ in range(ticks):
@@ -229,8 +230,8 @@ def scene_share_of_a_tick(config: str, ticks: int = 400) -> tuple[float, float]:
         for m in msgs:
             serialize_message(m)
         t1 = time.thread_time()
-        serialize_message(scene_to_msg(scene.build(q[:3], world.theta, world.target.position,
-                                                   world.target.orientation), t))
+        serialize_message(messages.build(scene.build(q[:3], world.theta, world.target.position,
+                                                     world.target.orientation), t))
         t2 = time.thread_time()
         tick += t1 - t0
         scene_t += t2 - t1
