@@ -60,7 +60,7 @@
     sim:
       rate: 200.0
       real_time_factor: 2.0      # what the suite reaches on a 2-core machine (README: where the CPU goes); the simulator alone runs > 20x
-      observation_time: 40.0     # observe the target for 40 s before t0 (8 s wall at 5x)
+      observation_time: 40.0     # observe the target for 40 s before t0 (20 s wall at 2x)
       sensor_noise: 0.02         # position noise of the simulated pose sensor (Sec. 5.3: 2 cm)
       sensor_rate: 50.0          # 2000 measurements before t0: about 1 mm on the target's COM
       kp: [40.0, 40.0]

@@ -438,11 +438,17 @@ def _start_nodes(manager: Any, monitor: _Monitor, wait_for_graph: Any,
 
 def _drain(recorder: Any, quiet_s: float = 0.5, timeout: float = 20.0) -> None:
     """Wait until the recorder has taken every message in flight: its receive counts stay the
-    same for ``quiet_s`` (bounded by ``timeout``)."""
+    same for ``quiet_s`` (bounded by ``timeout``).  /diagnostics is left out: every node's
+    status heartbeat (1 Hz, wall clock) keeps it going after the producers stopped, and five
+    heartbeats a second seldom leave a quiet half second (the wait then ran into its timeout,
+    20 s added to a run)."""
+    from capture_msgs_py.topics import DIAGNOSTICS, registry_key
+
     deadline = time.monotonic() + timeout
     last, since = None, time.monotonic()
     while time.monotonic() < deadline:
-        counts = dict(recorder.received_counts)
+        counts = {t: n for t, n in recorder.received_counts.items()
+                  if registry_key(t) != DIAGNOSTICS}
         if counts != last:
             last, since = counts, time.monotonic()
         elif time.monotonic() - since >= quiet_s:
