@@ -13,7 +13,7 @@
     of other processes): one publishing tick (0.1 s sim of stepping plus its state messages built
     and serialized) against one scene (built, converted, serialized), during the approach.
 (b) The animation of the paper run (``capture-report --animate``: read the bag, build the
-    frames, write the GIF/MP4), timed on the bag of a paced (configured 5x) run.  Goal <= 30 s.
+    frames, write the GIF/MP4), timed on the bag of a paced run (the configured factor).  Goal <= 30 s.
 
 The machine is shared: figures scatter, compare medians.
 """
