@@ -2,7 +2,7 @@
 the Dask overhead per run (goal <= 5 % of a run's wall time) and, with --campaign-runs N, a whole
 campaign of the scenario with its dispersions (capture rate and tails).
 
-    .venv/bin/python bench/bench_campaign.py [--config F] [--dispersions D] [--runs-per-worker 6]
+    .venv/bin/python bench/bench_campaign.py [--config F] [--dispersions D] [--runs-per-worker 12]
         [--campaign-runs 200 --output campaigns/paper]
 
 Every worker builds its runner before the clock starts (the one-time planner build is not a
@@ -76,7 +76,7 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--config", default=str(ROOT / "config" / "paper_table1.yaml"))
     p.add_argument("--dispersions", default=str(ROOT / "config" / "dispersions_paper.yaml"))
-    p.add_argument("--runs-per-worker", type=int, default=6)
+    p.add_argument("--runs-per-worker", type=int, default=12)
     p.add_argument("--repeats", type=int, default=1, help="measurements per worker count")
     p.add_argument("--campaign-runs", type=int, default=0, help="then a whole campaign of N runs")
     p.add_argument("--workers", type=int, default=2, help="workers of that campaign")
