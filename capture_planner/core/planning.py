@@ -157,11 +157,7 @@ def check_plan_singularity(scenario: Scenario, ocp: Any, plan: Plan,
     reason = (f"the final configuration {np.round(plan.theta[-1], 4).tolist()} rad is at a "
               f"kinematic singularity (smallest singular value of the end-effector Jacobian "
               f"{sv:.2e} m/rad < planner.singular_threshold {threshold:g})")
-    out = failed_plan(ocp, plan.capture, PlanStatus.SINGULAR, reason, time.perf_counter(),
-                      setup_time)
-    out.summary.solve_time_s = plan.summary.solve_time_s
-    out.extra.update(plan.extra, rejected=plan)
-    return out
+    return refused_plan(ocp, plan, PlanStatus.SINGULAR, reason, setup_time)
 
 
 def check_plan_clearance(scenario: Scenario, ocp: Any, plan: Plan, target_path: np.ndarray,
@@ -185,8 +181,13 @@ def check_plan_clearance(scenario: Scenario, ocp: Any, plan: Plan, target_path: 
     reason = (f"the arm ({body}) comes {res.min_distance:.3f} m from the target's box at "
               f"t0 + {res.time:.2f} s (clearance {s['planner.clearance']} m required before "
               f"the last {s['planner.contact_window']} s)")
-    out = failed_plan(ocp, plan.capture, PlanStatus.COLLISION, reason, time.perf_counter(),
-                      setup_time)
+    return refused_plan(ocp, plan, PlanStatus.COLLISION, reason, setup_time)
+
+
+def refused_plan(ocp: Any, plan: Plan, status: str, reason: str, setup_time: float = 0.0) -> Plan:
+    """A solved plan refused by a check after the solve: zero rows and '<status>: <reason>', the
+    solve's time kept and the refused plan in ``extra['rejected']``."""
+    out = failed_plan(ocp, plan.capture, status, reason, time.perf_counter(), setup_time)
     out.summary.solve_time_s = plan.summary.solve_time_s
     out.extra.update(plan.extra, rejected=plan)
     return out
