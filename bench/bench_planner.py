@@ -67,8 +67,7 @@ def spatial(config: str, repeat: int, warm_solves: int, mh: bool) -> int:
     d = dynamics_from_scenario(s)
     t = time.perf_counter()
     ocp = ocp_from_scenario(s, d)
-    ocp._solver(False)
-    ocp._solver(True)
+    ocp.build_solvers()
     build = time.perf_counter() - t
     print(f"spatial {s.name}: {d.n} joints, N = {ocp.N}, tol {ocp.settings.tolerance:g}, "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
@@ -146,8 +145,7 @@ def main() -> int:
     t = time.perf_counter()
     ocp = CaptureOCP(d, OCPSettings(intervals=s["planner.intervals"],
                                     tolerance=s["planner.tolerance"]))
-    ocp._solver(False)
-    ocp._solver(True)
+    ocp.build_solvers()
     print(f"build (N = {ocp.N}, tol {ocp.settings.tolerance:g}): {time.perf_counter() - t:.2f} s")
     theta0 = np.asarray(s["initial.joint_positions"], float)
     pose0 = np.zeros(3)

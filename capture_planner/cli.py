@@ -100,8 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"capture-plan: error: {exc}", file=sys.stderr)
         return 2
-    ocp._solver(False)
-    ocp._solver(True)
+    ocp.build_solvers()
     setup_time = time.perf_counter() - t_setup
     try:
         dim = 2 if dyn.model.planar else 3

@@ -181,6 +181,12 @@ class IpoptOCP:
     _solvers: dict[bool, Any]
     _deriv: dict[str, ca.Function] | None
 
+    def build_solvers(self) -> None:
+        """Build both IPOPT instances (cold and warm-start options) now, not at the first solve
+        (one-time construction: ``summary.setup_time_s``)."""
+        self._solver(False)
+        self._solver(True)
+
     def _solver(self, warm: bool) -> Any:
         if warm in self._solvers:
             return self._solvers[warm]

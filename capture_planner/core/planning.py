@@ -61,9 +61,7 @@ class CapturePlanner:
         workers = int(scenario["planner.workers"]) if self.samples > 0 else 1
         self.solver = SampleSolver(self.ocp, workers)
         self._previous: OCPResult | None = None
-        # Build both IPOPT instances (cold and warm-start options) now, not in the first replan.
-        self.ocp._solver(False)
-        self.ocp._solver(True)
+        self.ocp.build_solvers()  # now, not in the first replan
         self.setup_time = time.perf_counter() - t_setup  # [s] one-time construction
 
     def close(self) -> None:

@@ -289,8 +289,7 @@ class SampleSolver:
 
     def _ensure_pool(self) -> Any:
         if self._pool is None and self.workers > 1:
-            self.ocp._solver(True)  # build before fork: children inherit it (copy-on-write)
-            self.ocp._solver(False)
+            self.ocp.build_solvers()  # before the fork: children inherit them (copy-on-write)
             _WORKER["ocp"] = self.ocp
             self._pool = mp.get_context("fork").Pool(self.workers, initializer=_worker_init)
         return self._pool
