@@ -18,6 +18,7 @@ entry given with them is ignored.
 from __future__ import annotations
 
 import itertools
+import math
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -26,7 +27,9 @@ import casadi as ca
 import numpy as np
 
 from .dynamics import FreeFloatingDynamics
+from .model import RobotModel
 from .numeric import FastFunction
+from .rotations import quat_to_rot
 
 
 @dataclass(frozen=True)
@@ -171,26 +174,91 @@ class ArmKinematics:
     def reachable_fixed_com(self, points: np.ndarray, attitude: float | np.ndarray,
                             com: np.ndarray, seeds: np.ndarray | None = None,
                             iterations: int = 30) -> np.ndarray:
-        """Batched reach test: bool per point (k, dim) [m], IK with fixed system COM from every
-        seed at once (one mapped CasADi call per Newton iteration)."""
-        pts = np.atleast_2d(np.asarray(points, float))
-        seeds = self.seeds if seeds is None else np.atleast_2d(seeds)
-        k, s = len(pts), len(seeds)
+        """Batched reach test: bool per point (k, dim) [m], IK with fixed system COM."""
+        return self.reach_fixed_com(points, attitude, com, seeds, iterations=iterations)[0]
+
+    def reach_fixed_com(self, points: np.ndarray, attitude: float | np.ndarray, com: np.ndarray,
+                        seeds: np.ndarray | None = None, first_seeds: np.ndarray | None = None,
+                        iterations: int = 30, tol: float = 1e-7
+                        ) -> tuple[np.ndarray, np.ndarray]:
+        """(reachable bool (k,), joint angles (k, n) [rad], NaN where unreachable) of the points
+        (k, dim) [m] with base ``attitude`` and fixed system COM ``com``.
+
+        A point is reachable when damped Gauss-Newton from one of the seeds converges (residual
+        < ``tol``) inside the joint limits within ``iterations`` steps.  Exact rejections first:
+        points beyond the virtual manipulator's reach (:func:`virtual_reach`) are not solved.
+        Then the seeds are tried in rounds (``first_seeds`` (k, n), one per point, first, e.g. the
+        solution at a neighbouring point; then the first seed, then the rest): a point leaves the
+        batch at its first converged seed, and a column leaves it as soon as it converges."""
+        pts = np.atleast_2d(np.asarray(points, float))[:, :self.dim]
+        seeds = self.seeds if seeds is None else np.atleast_2d(np.asarray(seeds, float))
+        k = len(pts)
+        good = np.zeros(k, bool)
+        theta = np.full((k, self.n), np.nan)
         if k == 0:
-            return np.zeros(0, bool)
-        fmap = self._step_com.map(k * s)
-        th = np.tile(seeds.T, (1, k))
-        tgt = np.repeat(pts[:, :self.dim].T, s, axis=1)
-        att = np.repeat(np.atleast_1d(np.asarray(attitude, float))[:, None], k * s, axis=1)
-        c = np.repeat(_as3(com)[:, None], k * s, axis=1)
-        for _ in range(iterations):
-            th = np.asarray(fmap(th, tgt, att, c)[0])
-        _, r = fmap(th, tgt, att, c)
-        res = np.asarray(r).ravel()
-        tw = _wrap(th)
-        inside = np.all((tw >= self.lower[:, None] - 1e-9) & (tw <= self.upper[:, None] + 1e-9), 0)
-        good = (res < 1e-7) & inside
-        return good.reshape(k, s).any(axis=1)
+            return good, theta
+        c = _as3(com)
+        att = np.atleast_1d(np.asarray(attitude, float))
+        pending = np.ones(k, bool)
+        bound = self.virtual_reach
+        if bound is not None:
+            centre = c[:self.dim] + (_attitude_matrix(att) @ bound[0])[:self.dim]
+            pending &= np.linalg.norm(pts - centre, axis=1) <= bound[1] + 1e-9
+        rounds: list[tuple[np.ndarray | None, np.ndarray]] = []
+        if first_seeds is not None:
+            rounds.append((np.asarray(first_seeds, float).reshape(k, self.n), np.zeros(0)))
+        rounds += [(None, seeds[:1]), (None, seeds[1:])]
+        for per_point, chunk in rounds:
+            idx = np.flatnonzero(pending)
+            if idx.size == 0:
+                break
+            if per_point is not None:
+                owner, th = idx, per_point[idx].T.copy()
+            else:
+                if len(chunk) == 0:
+                    continue
+                owner = np.repeat(idx, len(chunk))
+                th = np.tile(chunk.T, (1, idx.size))
+            self._iterate(owner, th, pts, att, c, iterations, tol, good, theta)
+            pending &= ~good
+        return good, theta
+
+    def _iterate(self, owner: np.ndarray, th: np.ndarray, pts: np.ndarray, att: np.ndarray,
+                 com: np.ndarray, iterations: int, tol: float, good: np.ndarray,
+                 theta: np.ndarray) -> None:
+        """Newton columns (owner point index, start angles (n, m)) until they converge or run
+        out of ``iterations``; marks ``good`` / ``theta`` of the points they reach.  The batch is
+        padded to a power of two so the mapped functions are cached for a few sizes only."""
+        for _ in range(iterations + 1):
+            m = owner.size
+            if m == 0:
+                return
+            size = 1 << (m - 1).bit_length()
+            fmap = self._map(self._step_com, size)
+            pad = np.r_[np.arange(m), np.zeros(size - m, int)]
+            th_new, r = fmap(th[:, pad], pts[owner[pad]].T, np.repeat(att[:, None], size, 1),
+                             np.repeat(com[:, None], size, 1))
+            res = np.ravel(r)[:m]
+            done = res < tol  # the residual is that of the input angles
+            tw = _wrap(th)
+            inside = np.all((tw >= self.lower[:, None] - 1e-9)
+                            & (tw <= self.upper[:, None] + 1e-9), 0)
+            for j in np.flatnonzero(done & inside):
+                if not good[owner[j]]:
+                    good[owner[j]] = True
+                    theta[owner[j]] = tw[:, j]
+            keep = ~done & ~good[owner]
+            owner, th = owner[keep], th_new.reshape(self.n, size)[:, :m][:, keep]
+
+    @property
+    def virtual_reach(self) -> tuple[np.ndarray, float] | None:
+        """(v0 [m] in base axes, radius [m]) of the virtual manipulator: with the system COM
+        r_c fixed, r_e - r_c = R0 v0 + sum_b R_b(theta) v_b, every v_b constant in body b
+        (Vafa and Dubowsky's virtual manipulator), so |r_e - r_c - R0 v0| <= sum |v_b|: points
+        outside that ball cannot be reached.  None for arms with prismatic joints."""
+        if not hasattr(self, "_virtual_reach"):
+            self._virtual_reach = virtual_reach(self.dyn.model)
+        return self._virtual_reach
 
     def nearest_fixed_base(self, target: np.ndarray, base_pose: np.ndarray,
                            reference: np.ndarray) -> IKSolution | None:
@@ -212,6 +280,46 @@ class ArmKinematics:
         return sols[0] if sols else None
 
 
+def virtual_reach(model: RobotModel) -> tuple[np.ndarray, float] | None:
+    """Virtual manipulator of a revolute tree at a fixed system COM: (v0 [m] in base axes, reach
+    radius sum_{b>0} |v_b| [m]); see :attr:`ArmKinematics.virtual_reach`.
+
+    r_e - r_c = (p_ee - p_0) - sum_j m_j / M (p_j - p_0 + R_j c_j), and p_a = p_parent(a) +
+    R_parent(a) t_a (t_a: the joint origin in the parent frame), so body b carries
+    v_b = sum_{children a} t_a ([a on the tip path] - M_subtree(a) / M) - m_b / M c_b
+    (+ the tool offset for the tip body)."""
+    bodies = model.bodies
+    if any(b.joint_type == "prismatic" for b in bodies):
+        return None
+    mass = np.array([b.inertial.mass if b.inertial is not None else 0.0 for b in bodies])
+    total = float(mass.sum())
+    subtree = mass.copy()
+    for i in range(len(bodies) - 1, 0, -1):
+        subtree[bodies[i].parent] += subtree[i]
+    on_path = np.zeros(len(bodies), bool)
+    i = model.ee_body
+    while i > 0:
+        on_path[i] = True
+        i = bodies[i].parent
+    v = np.zeros((len(bodies), 3))
+    for i, b in enumerate(bodies):
+        if b.inertial is not None:
+            v[i] -= mass[i] / total * np.asarray(b.inertial.com, float)
+        if i > 0:
+            v[b.parent] += np.asarray(b.origin[:3, 3], float) * (float(on_path[i])
+                                                                 - subtree[i] / total)
+    v[model.ee_body] += np.asarray(model.ee_offset[:3, 3], float)
+    return v[0], float(np.linalg.norm(v[1:], axis=1).sum())
+
+
+def _attitude_matrix(att: np.ndarray) -> np.ndarray:
+    """Base rotation (base -> world) of a planar yaw (1,) or a quaternion xyzw (4,)."""
+    if att.size == 1:
+        c, s = math.cos(float(att[0])), math.sin(float(att[0]))
+        return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return quat_to_rot(att / np.linalg.norm(att))
+
+
 def _as3(com: np.ndarray) -> np.ndarray:
     c = np.zeros(3)
     com = np.asarray(com, float).ravel()
@@ -230,6 +338,22 @@ def _sort(sols: list[IKSolution], reference: np.ndarray | None) -> list[IKSoluti
     return sorted(sols, key=lambda s: float(np.linalg.norm(s.theta - ref)))
 
 
+_SHARED: dict[int, tuple[FreeFloatingDynamics, ArmKinematics]] = {}
+_SHARED_LOCK = threading.Lock()
+
+
+def shared_kinematics(dynamics: FreeFloatingDynamics) -> ArmKinematics:
+    """One :class:`ArmKinematics` per dynamics object (building one costs a symbolic pass; the
+    capture-time search asks for a predicate at every new arm configuration)."""
+    with _SHARED_LOCK:
+        hit = _SHARED.get(id(dynamics))
+        if hit is None or hit[0] is not dynamics:
+            if len(_SHARED) > 16:
+                _SHARED.clear()
+            hit = _SHARED[id(dynamics)] = (dynamics, ArmKinematics(dynamics))
+        return hit[1]
+
+
 def reachable_predicate(dynamics: FreeFloatingDynamics, q0: np.ndarray, margin: float = 0.0,
                         kinematics: ArmKinematics | None = None
                         ) -> Callable[[np.ndarray], np.ndarray]:
@@ -237,7 +361,7 @@ def reachable_predicate(dynamics: FreeFloatingDynamics, q0: np.ndarray, margin: 
     reached inside the joint limits with the system COM of configuration ``q0`` and the base
     attitude of ``q0`` (free floating, zero momentum).  With ``margin`` > 0 [m] the points displaced
     by +-margin along each world axis must be reachable too (a margin inside the workspace)."""
-    kin = kinematics or ArmKinematics(dynamics)
+    kin = kinematics or shared_kinematics(dynamics)
     q0 = np.asarray(q0, float).ravel()
     com = np.asarray(dynamics.f_com(q0)).ravel()
     nbq = dynamics.model.base_nq
@@ -255,9 +379,13 @@ def reachable_predicate(dynamics: FreeFloatingDynamics, q0: np.ndarray, margin: 
 
     def reachable(points: np.ndarray) -> np.ndarray:
         pts = np.atleast_2d(np.asarray(points, float))[:, :kin.dim]
-        out = np.ones(len(pts), bool)
-        for o in offsets:
-            out &= kin.reachable_fixed_com(pts + o, att, com, seeds)
+        out, theta = kin.reach_fixed_com(pts, att, com, seeds)
+        for o in offsets[1:]:  # the displaced points, from the centre's solution first
+            idx = np.flatnonzero(out)
+            if idx.size == 0:
+                break
+            ok, _ = kin.reach_fixed_com(pts[idx] + o, att, com, seeds, first_seeds=theta[idx])
+            out[idx[~ok]] = False
         return out if np.ndim(points) > 1 else out[:1]
 
     return reachable
