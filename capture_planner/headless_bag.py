@@ -44,34 +44,24 @@ from capture_msgs_py import (
     controller_trajectory_to_msg,
     diagnostics,
     hold_trajectory_to_msg,
-    joint_state_to_msg,
     odometry_to_msg,
-    pose_stamped_to_msg,
     pose_with_covariance_to_msg,
-    quaternion_to_rotation_matrix,
     seconds_to_ns,
     serialize_exact,
-    wrench_stamped_to_msg,
-    yaw_to_quaternion,
 )
-from capture_msgs_py.frames import BASE_LINK, GRASP_POINT, TARGET, WORLD
+from capture_msgs_py.frames import GRASP_POINT, TARGET, WORLD
 from capture_msgs_py.qos import qos_to_dict
 from capture_msgs_py.scene import scene_to_msg
 from capture_msgs_py.status import CODE, OUTCOME, PHASE, REASON, RunStatus, SimCode
 from capture_msgs_py.topics import (
-    BASE_ODOM,
-    BASE_REACTION_WRENCH,
     CAPTURE_PREDICTION,
     CLOCK,
     DIAGNOSTICS,
-    END_EFFECTOR_POSE,
-    JOINT_STATES,
     PLANNER_TRAJECTORY,
     ROBOT_DESCRIPTION,
     SCENE,
     TARGET_MEASUREMENT,
     TARGET_STATE,
-    TARGET_TRUTH,
 )
 from capture_planner.bag import DEFAULT_CHUNK_SIZE, BagWriter
 from capture_planner.core.capture import CapturePrediction
@@ -80,10 +70,11 @@ from capture_planner.core.estimator import TargetEstimate
 from capture_planner.core.loop import Component, RunObserver, RunResult
 from capture_planner.core.plan import Plan
 from capture_planner.core.supervisor import Hold, HoldReason, Phase, Status, StatusCode
-from capture_planner.core.target import quat_to_rot, rot_to_quat
+from capture_planner.core.target import quat_to_rot
 from capture_planner.core.world import CaptureWorld, JointTrajectoryCommand
 from capture_planner.viz.bagmodel import SCENARIO_METADATA, scenario_metadata
 from capture_planner.viz.scene import PlanScene, TruthScene
+from capture_planner.world_messages import world_state_messages
 
 #: Metadata record of the headless run (seed, replanning, truth overrides, result).
 RUN_METADATA = "capture_planner.headless_run"
@@ -206,32 +197,13 @@ class HeadlessBagRecorder(RunObserver):
             self._publish_state(world)
 
     def _publish_state(self, world: CaptureWorld) -> None:
-        """The simulator node's state topics for ``world`` now (``dynamics_sim._publish``)."""
+        """The simulator node's state topics for ``world`` now (:func:`world_state_messages`)."""
         t = world.t
         m = world.model
         self._write(CLOCK, clock_to_msg(t), t)
-        self._write(JOINT_STATES, joint_state_to_msg(t, self.joint_names, world.theta,
-                                                     world.dtheta, world.tau), t)
-        q, v = world.q, world.v
-        if m.planar:
-            pos, quat = np.array([q[0], q[1], 0.0]), yaw_to_quaternion(q[2])
-            lin, ang = np.array([v[0], v[1], 0.0]), np.array([0.0, 0.0, v[2]])
-        else:
-            pos, quat, lin, ang = q[0:3], q[3:7] / np.linalg.norm(q[3:7]), v[0:3], v[3:6]
-        self._write(BASE_ODOM, odometry_to_msg(t, WORLD, BASE_LINK, pos, quat, lin, ang,
-                                               twist_in_world=True), t)
-        R_e, r_e, _, _ = world.end_effector()
-        self._write(END_EFFECTOR_POSE, pose_stamped_to_msg(t, WORLD, r_e, rot_to_quat(R_e)), t)
-        w = world.reaction_wrench()
-        force, torque = (np.r_[w[0], w[1], 0.0], np.r_[0.0, 0.0, w[2]]) if m.planar \
-            else (w[:3], w[3:])
-        R0 = quaternion_to_rotation_matrix(quat)  # base_link -> world
-        self._write(BASE_REACTION_WRENCH, wrench_stamped_to_msg(t, BASE_LINK, R0.T @ force,
-                                                                R0.T @ torque), t)
+        for topic, msg in world_state_messages(world, self.joint_names):
+            self._write(topic, msg, t)
         tgt = world.target
-        lin_body = world.target_orientation_matrix().T @ tgt.velocity  # REP 105: twist in target
-        self._write(TARGET_TRUTH, odometry_to_msg(t, WORLD, TARGET, tgt.position, tgt.orientation,
-                                                  lin_body, tgt.angular_velocity), t)
         if self._truth_scene is not None and t >= self._next_scene - 1e-9:
             self._next_scene = t + self._scene_period
             prims = self._truth_scene.build(world.q[:m.base_nq], world.theta, tgt.position,

@@ -25,7 +25,6 @@ import threading
 import time
 from typing import Any
 
-import numpy as np
 import rclpy
 from trajectory_msgs.msg import JointTrajectory
 
@@ -33,16 +32,10 @@ from capture_msgs_py import (
     TOPICS,
     clock_to_msg,
     diagnostics,
-    joint_state_to_msg,
     joint_trajectory_command_from_msg,
-    odometry_to_msg,
-    pose_stamped_to_msg,
     pose_with_covariance_to_msg,
-    quaternion_to_rotation_matrix,
-    wrench_stamped_to_msg,
-    yaw_to_quaternion,
 )
-from capture_msgs_py.frames import BASE_LINK, TARGET, WORLD
+from capture_msgs_py.frames import WORLD
 from capture_msgs_py.status import RunStatus, SimCode
 from capture_msgs_py.topics import (
     BASE_ODOM,
@@ -54,7 +47,6 @@ from capture_msgs_py.topics import (
     TARGET_MEASUREMENT,
     TARGET_TRUTH,
 )
-from capture_planner.core.target import rot_to_quat
 from capture_planner.core.time_policy import StampVerdict
 from capture_planner.core.world import CaptureWorld, TrajectoryError
 from capture_planner.nodes.common import (
@@ -67,6 +59,7 @@ from capture_planner.nodes.common import (
 )
 from capture_planner.nodes.parameters import declare_node_parameter, follow_clock
 from capture_planner.viz.publishers import TruthScenePublisher
+from capture_planner.world_messages import world_state_messages
 
 
 class DynamicsSim(ManagedNode):
@@ -240,32 +233,10 @@ class DynamicsSim(ManagedNode):
 
     def _publish(self, world: CaptureWorld) -> None:
         t = world.t
-        m = world.model
         if self.publish_clock:
             self.pubs[CLOCK].publish(clock_to_msg(t))
-        self.pubs[JOINT_STATES].publish(joint_state_to_msg(t, self.joint_names, world.theta,
-                                                           world.dtheta, world.tau))
-        q, v = world.q, world.v
-        if m.planar:
-            pos, quat = np.array([q[0], q[1], 0.0]), yaw_to_quaternion(q[2])
-            lin, ang = np.array([v[0], v[1], 0.0]), np.array([0.0, 0.0, v[2]])
-        else:
-            pos, quat, lin, ang = q[0:3], q[3:7] / np.linalg.norm(q[3:7]), v[0:3], v[3:6]
-        self.pubs[BASE_ODOM].publish(odometry_to_msg(t, WORLD, BASE_LINK, pos, quat, lin, ang,
-                                                     twist_in_world=True))
-        R_e, r_e, _, _ = world.end_effector()
-        self.pubs[END_EFFECTOR_POSE].publish(pose_stamped_to_msg(t, WORLD, r_e, rot_to_quat(R_e)))
-        w = world.reaction_wrench()
-        force, torque = (np.r_[w[0], w[1], 0.0], np.r_[0.0, 0.0, w[2]]) if m.planar else (w[:3], w[3:])
-        R0 = quaternion_to_rotation_matrix(quat)  # base_link -> world
-        self.pubs[BASE_REACTION_WRENCH].publish(wrench_stamped_to_msg(t, BASE_LINK, R0.T @ force,
-                                                                      R0.T @ torque))
-        tgt = world.target
-        # REP 105: twist in the child frame 'target' = the body frame of Eq. 7.
-        lin_body = world.target_orientation_matrix().T @ tgt.velocity
-        self.pubs[TARGET_TRUTH].publish(odometry_to_msg(t, WORLD, TARGET, tgt.position,
-                                                        tgt.orientation, lin_body,
-                                                        tgt.angular_velocity))
+        for topic, msg in world_state_messages(world, self.joint_names):
+            self.pubs[topic].publish(msg)
         self.scene.update(world)
 
     def _report_capture(self, world: CaptureWorld) -> None:
