@@ -186,6 +186,19 @@ def test_bad_joint_state_is_rejected(positions, velocities):
     assert sup.joints is None
 
 
+def test_tracking_overshoot_at_a_limit_is_planned_from_the_limit():
+    """A measured angle within planner.joint_limit_tolerance beyond a limit (the PD loop of a plan
+    ending on it) is kept, clamped to the limit; farther beyond it is refused."""
+    sup = make(**{"planner.joint_limit_tolerance": 0.02})
+    over = np.array([0.1, UPPER[1] + 0.015])
+    assert sup.on_joint_state(1.0, JointState(1.0, over, np.zeros(2))) == []
+    assert sup.joints.positions.tolist() == [0.1, UPPER[1]]
+    far = np.array([0.1, UPPER[1] + 0.03])
+    assert codes(sup.on_joint_state(2.0, JointState(2.0, far, np.zeros(2)))) == \
+        [StatusCode.BAD_INPUT]
+    assert sup.joints.stamp == 1.0
+
+
 def test_joint_state_back_in_time_and_bad_base_pose_are_rejected():
     sup = make()
     with_joints(sup, 5.0)

@@ -306,6 +306,9 @@ SCHEMA: tuple[Param, ...] = (
           "'reference' (the active trajectory at the new start: continuous in theta and "
           "theta_dot) or 'measured' (measured joint state plus the reference's change until the "
           "start).", check=_one_of("reference", "measured")),
+    Param("planner.joint_limit_tolerance", "double", 0.02, "A measured joint angle this far "
+          "beyond a joint limit is a tracking overshoot at the limit and is planned from the "
+          "limit; farther beyond, the joint state is refused [rad].", check=_non_negative),
     Param("planner.terminal", "string", "rest", "Terminal condition at t_f (free root): 'rest' "
           "(the paper's: zero joint rates) or 'match' (end-effector velocity = grasp point "
           "velocity: an impact-free grasp).", check=_one_of("rest", "match")),

@@ -369,6 +369,7 @@ class Supervisor:
         self.timeout_at = self.t0 + float(s["sim.timeout"])
         self.start_delay = float(s["planner.start_delay"])
         self.replan_start_delay = float(s["planner.replan_start_delay"])
+        self.limit_tolerance = float(s["planner.joint_limit_tolerance"])
         self.latency_factor = float(s["planner.latency_factor"])
         self.delivery_margin = float(s["planner.delivery_margin"])
         self.max_late = int(s["planner.max_late_attempts"])
@@ -436,9 +437,13 @@ class Supervisor:
                               f"{self.n} joints; ignored")]
         if not (math.isfinite(js.stamp) and np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
             return [self._bad("joint state: NaN or inf ignored")]
-        if np.any(pos < self.lower - 1e-6) or np.any(pos > self.upper + 1e-6):
-            return [self._bad(f"joint state: positions {pos.tolist()} outside the joint limits; "
-                              "ignored")]
+        tol = self.limit_tolerance + 1e-9
+        if np.any(pos < self.lower - tol) or np.any(pos > self.upper + tol):
+            return [self._bad(f"joint state: positions {pos.tolist()} more than "
+                              f"planner.joint_limit_tolerance = {self.limit_tolerance} rad outside "
+                              "the joint limits; ignored")]
+        # a tracking overshoot at a limit (the PD loop of a plan that ends on it): plan from it
+        pos = np.clip(pos, self.lower, self.upper)
         if self.joints is not None and js.stamp < self.joints.stamp:
             return [self._bad("joint state: time went backwards; ignored")]
         first = self.joints is None
