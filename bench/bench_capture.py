@@ -3,6 +3,12 @@
 Run by hand: ``.venv/bin/python bench/bench_capture.py [--repeat N]``.  Prints the median, min and
 p90 wall time of ``find_capture_time`` and the ratio of the median to the 5 ms goal.  The first
 call (CasADi function construction) is excluded as warm-up.
+
+Then the workspace predicate the search uses when the free optimum is out of reach: the 7-joint
+servicer's fixed-COM reach test of 400 points around its workspace, without and with the 2 cm
+margin (six displaced points each), against the brute-force definition (every seed, 30 Newton
+steps) on the same points: median wall time and the speed-up (no goal; the search calls it on
+every coarse sample and every refinement round).
 """
 
 from __future__ import annotations
@@ -62,5 +68,52 @@ def main() -> None:
               f"{len(pred.runner_ups)} runner-ups")
 
 
+def bench_reach(repeat: int = 3) -> None:
+    from capture_planner.core.config import load_scenario
+    from capture_planner.core.dynamics import dynamics_from_scenario
+    from capture_planner.core.kinematics import reachable_predicate, shared_kinematics
+
+    root = Path(__file__).resolve().parents[1]
+    s = load_scenario(root / "config" / "servicer_7dof.yaml")
+    d = dynamics_from_scenario(s)
+    kin = shared_kinematics(d)
+    q0 = np.r_[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, s["initial.joint_positions"]]
+    com = np.asarray(d.f_com(q0)).ravel()
+    pts = com + np.random.default_rng(0).normal(size=(400, 3)) + np.array([1.5, 0.0, 1.0])
+    seeds = np.vstack([q0[7:], kin.seeds])
+
+    def brute(points: np.ndarray) -> np.ndarray:
+        fmap = kin._step_com.map(len(points) * len(seeds))
+        th = np.tile(seeds.T, (1, len(points)))
+        tgt = np.repeat(points.T, len(seeds), axis=1)
+        att = np.repeat(q0[3:7, None], th.shape[1], 1)
+        c = np.repeat(com[:, None], th.shape[1], 1)
+        for _ in range(30):
+            th = np.asarray(fmap(th, tgt, att, c)[0])
+        res = np.asarray(fmap(th, tgt, att, c)[1]).ravel()
+        tw = (th + np.pi) % (2 * np.pi) - np.pi
+        inside = np.all((tw >= kin.lower[:, None] - 1e-9) & (tw <= kin.upper[:, None] + 1e-9), 0)
+        return ((res < 1e-7) & inside).reshape(len(points), len(seeds)).any(axis=1)
+
+    t0 = time.perf_counter()
+    ref = brute(pts)
+    t_brute = time.perf_counter() - t0
+    for margin in (0.0, 0.02):
+        reach = reachable_predicate(d, q0, margin, kin)
+        reach(pts[:4])  # warm-up: mapped functions
+        ts = []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            got = reach(pts)
+            ts.append(time.perf_counter() - t0)
+        med = float(np.median(ts))
+        same = "" if margin else f", verdicts equal to brute force: {bool(np.all(got == ref))}"
+        print(f"servicer reach test, 400 points, margin {margin * 100:g} cm: median {med:.3f} s"
+              f" (brute force without margin {t_brute:.2f} s, x{7 if margin else 1} with it: "
+              f"{t_brute * (7 if margin else 1) / med:.0f}x faster){same}; "
+              f"{int(got.sum())} reachable")
+
+
 if __name__ == "__main__":
     main()
+    bench_reach()
