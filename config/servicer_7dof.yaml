@@ -22,7 +22,10 @@
       grasp_axis: [-1.0, 0.0, 0.0]       # the face normal (approach cone, if planner.approach_cone > 0)
     capture:
       lead_time: 4.0
-      horizon: 20.0
+      horizon: 10.0             # a 20 s window put the optimum at its far edge: 20 s of prediction
+                                # and a box that sweeps through the arm's path on the way
+      search_ahead: 4.0         # search from 4 s before t0 (plans during the 30 s observation
+                                # were made and dropped every 0.5 s)
     planner:
       contact_window: 3.0       # the wrist nears the box in the last 3 s of the approach to the grasp face
       intervals: 12             # 7 joints, 6-DOF base: per-iteration cost grows with N (bench/bench_planner.py)
@@ -31,6 +34,10 @@
       via_starts: 0             # via-point starts found only worse optima here (4.7e-4, 5.3e-4 against 2.3e-4), a cold solve each
       sigma_initial: [0.02, 0.02, 0.02]
       sigma_final: [0.02, 0.02, 0.02]
+    estimator:
+      process_noise: 1.0e-8     # torque-free target (relative orbital accelerations ~2e-6 m/s^2
+                                # over the run): the default 1e-4 held the COM velocity std at
+                                # ~1 cm/s, 5 cm of grasp error 5 s ahead
     sim:
       observation_time: 30.0    # 600 measurements at 20 Hz before t0: the 3-D tumble's rate and the
                                 # grasp point 0.6 m off the COM need them (3 s left 0.3 m of sigma)

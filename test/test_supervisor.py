@@ -476,6 +476,29 @@ def test_gate_after_commitment_refines_the_committed_opportunity():
     assert not g.committed(41.5)
 
 
+def test_gate_keeps_the_committed_t_f_of_an_optimum_at_the_window_end():
+    """A prediction at the end of its search window (Eq. 8's optimum lies beyond it) is refined
+    at the committed t_f only: a window of +- refine_window would slide t_f to its own end."""
+    g = gate(**{"capture.refine_window": 0.3, "capture.refine_period": 0.1,
+                "capture.lead_time": 1.0, "capture.horizon": 12.0})
+    w = g.on_estimate(30.0, 30.0, 1e-3, 1e-5)
+    edge = w.t_ref + w.horizon
+    g.on_search_result(30.0, cp(t_f=edge))
+    assert g.published_at_edge
+    g.on_trajectory(30.5, 31.0, 41)
+    w = g.on_estimate(32.0, 32.0, 1e-3, 1e-5)
+    assert w.t_ref + w.lead == pytest.approx(edge - 1e-3)
+    assert w.t_ref + w.horizon == pytest.approx(edge + 1e-3)
+    # an interior optimum keeps the +- refine_window refinement
+    g2 = gate(**{"capture.refine_window": 0.3})
+    w = g2.on_estimate(30.0, 30.0, 1e-3, 1e-5)
+    g2.on_search_result(30.0, cp(t_f=w.t_ref + 5.0))
+    assert not g2.published_at_edge
+    g2.on_trajectory(30.5, 31.0, 41)
+    w = g2.on_estimate(32.0, 32.0, 1e-3, 1e-5)
+    assert w.t_ref + w.horizon - (w.t_ref + w.lead) == pytest.approx(0.6)
+
+
 # ------------------------------------------------------------- base pose of a replan
 def test_replan_base_pose_follows_the_reference_across_trajectories():
     """A base measurement older than the trajectory in force is moved to the replan's start

@@ -800,6 +800,8 @@ class PredictionGate:
         self.committed_grasp: np.ndarray | None = None
         self.committed_start: float | None = None
         self._last_search: float | None = None
+        self._window: SearchWindow | None = None  # the last free (uncommitted) search window
+        self.published_at_edge = False  # the published t_f is an end of its search window
         self.publish_count = 0
 
     def committed(self, now: float) -> bool:
@@ -847,13 +849,18 @@ class PredictionGate:
             if stamp >= self.committed_t_f:
                 return None  # the committed capture time has come: nothing left to refine
             t_ref = stamp
-            lo = max(self.committed_t_f - self.refine_window, stamp + 1e-3) - t_ref
-            hi = self.committed_t_f + self.refine_window - t_ref
+            # an optimum at the end of its window is no local optimum of Eq. 8: a refinement
+            # window around it would slide its t_f to the refinement window's end (the grasp
+            # point then moves with the grasp velocity); keep the committed t_f instead
+            half = 1e-3 if self.published_at_edge else self.refine_window
+            lo = max(self.committed_t_f - half, stamp + 1e-3) - t_ref
+            hi = self.committed_t_f + half - t_ref
             if hi <= lo:
                 return None  # t_f has passed
             return SearchWindow(t_ref, lo, hi)
         t_ref = max(stamp, self.t0)
-        return SearchWindow(t_ref, self.lead, self.horizon)
+        self._window = SearchWindow(t_ref, self.lead, self.horizon)
+        return self._window
 
     def on_search_result(self, now: float, pred: Any) -> list[Action]:
         """A search result (``core.capture.CapturePrediction``): publish it or say why not."""
@@ -890,6 +897,10 @@ class PredictionGate:
             return [Status(level, StatusCode.PREDICTION_UNCHANGED, pred.reason, values)]
         self.published = pred
         self.publish_count += 1
+        if not committed:
+            w = self._window
+            self.published_at_edge = w is not None and min(
+                abs(pred.t_f - (w.t_ref + w.lead)), abs(pred.t_f - (w.t_ref + w.horizon))) < 1e-6
         return [PublishPrediction(pred, committed),
                 Status(level, StatusCode.PREDICTION_PUBLISHED, "new prediction: " + pred.reason,
                        values)]
