@@ -41,5 +41,12 @@
     sim:
       observation_time: 30.0    # 600 measurements at 20 Hz before t0: the 3-D tumble's rate and the
                                 # grasp point 0.6 m off the COM need them (3 s left 0.3 m of sigma)
-      kp: [60.0, 60.0, 40.0, 40.0, 20.0, 10.0, 5.0]
-      kd: [20.0, 20.0, 12.0, 12.0, 6.0, 3.0, 1.5]
+      real_time_factor: 1.0     # a replan of the 7-joint arm takes ~1 s of wall time (README)
+      rate: 1000.0              # the wrist's inertia is 4.2e-3 kg m^2 (joint 7): at 200 Hz its
+                                # damping kd dt / I was 1.8, next to the sampled loop's limit of 2,
+                                # and joint 7 chattered at its torque limit
+      # joint-space inertia (free floating) 4-29 kg m^2 at joints 1-2, 0.12-5.6 at 3-4, 0.023-0.09
+      # at 5-6, 4.2e-3 at 7: joints 1-4 near critical damping, kd dt / I <= 0.5 everywhere; the
+      # softer gains (kp 60 / kd 20 at joint 1) left 3-5 mrad of lag at t_f, 6-9 mm at the tip
+      kp: [600.0, 600.0, 400.0, 400.0, 80.0, 40.0, 20.0]
+      kd: [120.0, 120.0, 60.0, 60.0, 6.0, 3.0, 1.5]
