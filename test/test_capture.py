@@ -4,6 +4,7 @@ degenerate and unreachable cases, and bad input."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 from pathlib import Path
@@ -121,6 +122,22 @@ def test_paper_scenario_capture_at_4s() -> None:
     assert np.linalg.norm(r0 - [1.625, 1.466]) == pytest.approx(0.13, abs=0.01)
 
 
+def test_window_end_optimum_is_flagged() -> None:
+    """The paper's optimum at 4.0 s is interior; a window ending at 3.5 s puts the best instant
+    at its end (cos beta still rising there), which the prediction says."""
+    sc = load_scenario(PAPER)
+    state = TargetState.from_scenario(sc)
+    props = TargetProperties.from_scenario(sc)
+    settings = CaptureSettings.from_scenario(sc)
+    rc = system_com_from_masses()
+    inner = find_capture_time(state, props, settings, rc)
+    assert inner.t_f == pytest.approx(4.0, abs=0.01) and not inner.constrained
+    cut = find_capture_time(state, props, dataclasses.replace(settings, lead_time=1.0,
+                                                              horizon=3.5), rc)
+    assert cut.t_f == pytest.approx(3.5, abs=1e-9) and cut.constrained
+    assert cut.cos_beta < inner.cos_beta
+
+
 def test_paper_derivation_closed_form() -> None:
     rc = system_com_from_masses()
     s = paper_target_initial_state(t_f=4.0, grasp_final=(2.22, 1.0), system_com=rc)
@@ -217,6 +234,9 @@ def test_reachability_constrains_the_optimum() -> None:
     assert ref.cos_beta(np.array([p.t_f]), rc)[0] >= c.max() - 1e-9
     assert p.cos_beta < free.cos_beta
     assert all(o.feasible for o in p.runner_ups)
+    # the chosen instant is on the ball's boundary (the free optimum is outside): a boundary
+    # optimum, which a refinement must not slide; the free optimum is a stationary point
+    assert p.constrained and not free.constrained
 
 
 def test_periodic_ties_take_the_earliest_and_absolute_clock() -> None:

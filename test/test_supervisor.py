@@ -418,8 +418,9 @@ def test_timeout():
 
 
 # ----------------------------------------------------------------------- PredictionGate
-def cp(t_f: float = 44.0, dx: float = 0.0, status=CaptureStatus.OK):
+def cp(t_f: float = 44.0, dx: float = 0.0, status=CaptureStatus.OK, edge: bool = False):
     return SimpleNamespace(t_f=t_f, cos_beta=1.0, grasp_position=GRASP + [dx, 0, 0],
+                           constrained=edge,
                            grasp_velocity=np.array([0.2, 0.1, 0.0]),
                            target_orientation=np.array([0, 0, 0, 1.0]),
                            target_angular_velocity=np.array([0, 0, 0.5]), status=status,
@@ -483,8 +484,8 @@ def test_gate_keeps_the_committed_t_f_of_an_optimum_at_the_window_end():
                 "capture.lead_time": 1.0, "capture.horizon": 12.0})
     w = g.on_estimate(30.0, 30.0, 1e-3, 1e-5)
     edge = w.t_ref + w.horizon
-    g.on_search_result(30.0, cp(t_f=edge))
-    assert g.published_at_edge
+    g.on_search_result(30.0, cp(t_f=edge, edge=True))
+    assert g.published_constrained
     g.on_trajectory(30.5, 31.0, 41)
     w = g.on_estimate(32.0, 32.0, 1e-3, 1e-5)
     assert w.t_ref + w.lead == pytest.approx(edge - 1e-3)
@@ -493,7 +494,7 @@ def test_gate_keeps_the_committed_t_f_of_an_optimum_at_the_window_end():
     g2 = gate(**{"capture.refine_window": 0.3})
     w = g2.on_estimate(30.0, 30.0, 1e-3, 1e-5)
     g2.on_search_result(30.0, cp(t_f=w.t_ref + 5.0))
-    assert not g2.published_at_edge
+    assert not g2.published_constrained
     g2.on_trajectory(30.5, 31.0, 41)
     w = g2.on_estimate(32.0, 32.0, 1e-3, 1e-5)
     assert w.t_ref + w.horizon - (w.t_ref + w.lead) == pytest.approx(0.6)

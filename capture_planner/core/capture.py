@@ -29,6 +29,7 @@ missed.  The ``reachable`` predicate is the arm model's; apply ``reach_margin`` 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -156,6 +157,9 @@ class CapturePrediction:
     target_angular_velocity: np.ndarray
     feasible: bool
     runner_ups: list[CaptureOpportunity] = field(default_factory=list)
+    # t_f is an end of the searched window or of the reachable set (Eq. 8's objective still rises
+    # beyond it): a boundary optimum, not a stationary point of cos beta
+    constrained: bool = False
 
     @property
     def ok(self) -> bool:
@@ -388,9 +392,18 @@ def find_capture_time(state: TargetState, props: TargetProperties, settings: Cap
     if len(tied) > 1:
         reason += f"; {len(tied)} optima tie within {settings.tie_tolerance:g}, earliest taken"
     t_rel = best.t - t_now
-    if abs(t_rel - hi) < 1e-6 or abs(t_rel - lo) < 1e-6:
+    constrained = abs(t_rel - hi) < 1e-6 or abs(t_rel - lo) < 1e-6
+    if constrained:
         reason += "; the optimum is at the window edge (constrained by the window)"
-    return _prediction(CaptureStatus.OK, reason, best, runner)
+    elif reachable is not None:
+        # at the boundary of the reachable set when an instant just before or after it is not
+        _, _, _, r_near, _ = ev.kinematics(np.array([t_rel - 5 * REFINE_WIDTH,
+                                                     t_rel + 5 * REFINE_WIDTH]))
+        if not bool(np.all(ev.feasible(r_near))):
+            constrained = True
+            reason += "; the optimum is at the boundary of the workspace"
+    return dataclasses.replace(_prediction(CaptureStatus.OK, reason, best, runner),
+                               constrained=constrained)
 
 
 # --------------------------------------------------------------------------------------------

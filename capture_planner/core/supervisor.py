@@ -800,8 +800,7 @@ class PredictionGate:
         self.committed_grasp: np.ndarray | None = None
         self.committed_start: float | None = None
         self._last_search: float | None = None
-        self._window: SearchWindow | None = None  # the last free (uncommitted) search window
-        self.published_at_edge = False  # the published t_f is an end of its search window
+        self.published_constrained = False  # the published t_f is a boundary optimum
         self.publish_count = 0
 
     def committed(self, now: float) -> bool:
@@ -849,18 +848,17 @@ class PredictionGate:
             if stamp >= self.committed_t_f:
                 return None  # the committed capture time has come: nothing left to refine
             t_ref = stamp
-            # an optimum at the end of its window is no local optimum of Eq. 8: a refinement
-            # window around it would slide its t_f to the refinement window's end (the grasp
-            # point then moves with the grasp velocity); keep the committed t_f instead
-            half = 1e-3 if self.published_at_edge else self.refine_window
+            # an optimum at the end of its window or of the workspace is no stationary point of
+            # Eq. 8: a refinement window around it (searched without the workspace) would
+            # slide t_f to the window's end, the grasp point with it; keep the committed t_f
+            half = 1e-3 if self.published_constrained else self.refine_window
             lo = max(self.committed_t_f - half, stamp + 1e-3) - t_ref
             hi = self.committed_t_f + half - t_ref
             if hi <= lo:
                 return None  # t_f has passed
             return SearchWindow(t_ref, lo, hi)
         t_ref = max(stamp, self.t0)
-        self._window = SearchWindow(t_ref, self.lead, self.horizon)
-        return self._window
+        return SearchWindow(t_ref, self.lead, self.horizon)
 
     def on_search_result(self, now: float, pred: Any) -> list[Action]:
         """A search result (``core.capture.CapturePrediction``): publish it or say why not."""
@@ -898,9 +896,7 @@ class PredictionGate:
         self.published = pred
         self.publish_count += 1
         if not committed:
-            w = self._window
-            self.published_at_edge = w is not None and min(
-                abs(pred.t_f - (w.t_ref + w.lead)), abs(pred.t_f - (w.t_ref + w.horizon))) < 1e-6
+            self.published_constrained = bool(getattr(pred, "constrained", False))
         return [PublishPrediction(pred, committed),
                 Status(level, StatusCode.PREDICTION_PUBLISHED, "new prediction: " + pred.reason,
                        values)]
