@@ -35,9 +35,13 @@
       sigma_initial: [0.02, 0.02, 0.02]
       sigma_final: [0.02, 0.02, 0.02]
     estimator:
-      process_noise: 1.0e-8     # torque-free target (relative orbital accelerations ~2e-6 m/s^2
-                                # over the run): the default 1e-4 held the COM velocity std at
-                                # ~1 cm/s, 5 cm of grasp error 5 s ahead
+      # A torque-free target 2.5 m away in low orbit: unmodelled relative accelerations of
+      # n^2 r ~ 3e-6 m/s^2 and gravity-gradient angular accelerations ~ 2e-6 rad/s^2 drift the
+      # velocities by ~1.6e-4 m/s and ~1e-4 rad/s over a 50 s run, i.e. densities ~5e-10 and
+      # ~2e-10.  The defaults (1e-4, 1e-6) held the COM velocity std at ~1 cm/s (5 cm of grasp
+      # error 5 s ahead) and the grasp point's std at t_f at ~4.6 mm.
+      process_noise: 1.0e-9
+      angular_process_noise: 1.0e-8
     sim:
       observation_time: 30.0    # 600 measurements at 20 Hz before t0: the 3-D tumble's rate and the
                                 # grasp point 0.6 m off the COM need them (3 s left 0.3 m of sigma)
