@@ -125,9 +125,11 @@ class DynamicsSim(ManagedNode):
         self._thread = None
 
     def release_node(self) -> None:
-        """Cleanup: stop stepping (if still running) and drop the world."""
+        """Cleanup: stop stepping (if still running), the scene's worker, and drop the world."""
         self.close()
         self._thread = None
+        if getattr(self, "scene", None) is not None:
+            self.scene.close()
         self.world = None
 
     # -- trajectory input -------------------------------------------------------------------------

@@ -5,6 +5,8 @@ it where its state changes; the geometry is ``viz.scene``'s, the messages ``capt
 
 from __future__ import annotations
 
+import queue
+import threading
 from typing import Any
 
 import numpy as np
@@ -42,7 +44,12 @@ def _publisher(node: Node, topic: str) -> Any:
 
 
 class TruthScenePublisher:
-    """The simulator's scene at ``viz.scene_rate`` (sim time) and its URDF, latched, once."""
+    """The simulator's scene at ``viz.scene_rate`` (sim time) and its URDF, latched, once.
+
+    The simulator's stepping thread only hands a copy of the state to a worker thread, which
+    builds and publishes the markers: the stepping thread's busy time sets how long it rests
+    (``sim.max_duty``), so building the scene there slowed the whole loop by the scene's share
+    of that thread (~15 %).  One worker in order keeps the tip trail complete."""
 
     def __init__(self, node: Node, scenario: Scenario, dynamics: FreeFloatingDynamics) -> None:
         self.node = node
@@ -55,18 +62,40 @@ class TruthScenePublisher:
         self.description = _publisher(node, ROBOT_DESCRIPTION)
         urdf = scenario.resolve_path(scenario["scenario.urdf"])
         self.description.publish(String(data=urdf.read_text()))
+        self._queue: queue.SimpleQueue[tuple[Any, ...] | None] = queue.SimpleQueue()
+        self._worker: threading.Thread | None = None
 
     @_guarded
     def update(self, world: Any) -> None:
-        """Publish the scene of ``world`` (a ``core.world.CaptureWorld``) when it is due."""
+        """Queue the scene of ``world`` (a ``core.world.CaptureWorld``) when it is due."""
         if self.scene is None or world.t < self.next_t - 1e-9:
             return
         self.next_t = world.t + self.period
-        base_pose, theta = world.q[:world.model.base_nq], world.theta
         tgt = world.target
-        prims = self.scene.build(base_pose, theta, tgt.position, tgt.orientation,
-                                 trail=world.t >= world.t0 - 1e-9)
-        self.pub.publish(self.messages.build(prims, world.t))
+        self._queue.put((float(world.t), np.array(world.q[:world.model.base_nq]),
+                         np.array(world.theta), np.array(tgt.position),
+                         np.array(tgt.orientation), world.t >= world.t0 - 1e-9))
+        if self._worker is None:
+            self._worker = threading.Thread(target=self._work, name="scene", daemon=True)
+            self._worker.start()
+
+    def _work(self) -> None:
+        while (item := self._queue.get()) is not None:
+            self._draw(*item)
+
+    @_guarded
+    def _draw(self, t: float, base_pose: np.ndarray, theta: np.ndarray, position: np.ndarray,
+              orientation: np.ndarray, trail: bool) -> None:
+        assert self.scene is not None and self.pub is not None
+        prims = self.scene.build(base_pose, theta, position, orientation, trail=trail)
+        self.pub.publish(self.messages.build(prims, t))
+
+    def close(self, timeout: float = 5.0) -> None:
+        """Draw what is queued, then stop the worker (before the node's publishers go)."""
+        if self._worker is not None:
+            self._queue.put(None)
+            self._worker.join(timeout)
+            self._worker = None
 
 
 class PlanScenePublisher:
