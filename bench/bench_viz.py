@@ -9,9 +9,11 @@
     to every channel (what Foxglove does).  The simulator is unpaced (``sim.real_time_factor``
     1000; ``sim.max_duty`` as configured), so the factor is what the machine allows.
     Goal: each variant within 10 % of the baseline.
-(a') The scene's share of the simulator thread's work, in thread CPU time (robust to the load
-    of other processes): one publishing tick (0.1 s sim of stepping plus its state messages built
-    and serialized) against one scene (built, converted, serialized), during the approach.
+(a') What a scene would add to the simulator's stepping thread, in thread CPU time (robust to
+    the load of other processes): one publishing tick (0.1 s sim of stepping plus its state
+    messages built and serialized) against one scene (built, converted, serialized), during the
+    approach.  The simulator builds the scene on a worker thread, so this work no longer adds to
+    the stepping thread's busy time (which sets its rest, ``sim.max_duty``).
 (b) The animation of the paper run (``capture-report --animate``: read the bag, build the
     frames, write the GIF/MP4), timed on the bag of a paced run (the configured factor).  Goal <= 30 s.
 
@@ -286,7 +288,8 @@ def main() -> None:
         per_tick = scene_ms * min(1.0, rate / 10.0)
         print(f"(a') simulator thread CPU per 0.1 s sim tick: {tick_ms:.2f} ms; one scene "
               f"{scene_ms:.2f} ms, at viz.scene_rate {rate:g} Hz {per_tick:.2f} ms per tick "
-              f"(+{per_tick / tick_ms * 100:.0f} % of the simulator's work)")
+              f"(+{per_tick / tick_ms * 100:.0f} % of the stepping thread's work if it were built "
+              f"there; it is built on a worker thread)")
         print("(b) animation of the paper run (paced, configured factor)")
         _, bag, _, _, _ = one_run(args.config, folder, "scene", args.domain, paced=True)
         from capture_planner.viz.animate import animate_bag, load_animation
