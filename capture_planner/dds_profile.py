@@ -13,12 +13,6 @@ the file named by ``FASTRTPS_DEFAULT_PROFILES_FILE``, Fast DDS 3 by
 ``SYSTEM_DEFAULT`` ("use the middleware's configuration": the profile, which confines discovery to
 127.0.0.1); such participants still discover LOCALHOST-range ones on the same machine.
 
-The suite also publishes asynchronously (``RMW_FASTRTPS_PUBLICATION_MODE=ASYNCHRONOUS`` unless
-the caller chose a mode): rmw_fastrtps (Jazzy) writes synchronously by default, i.e. inside
-``publish()``, which in rclpy holds the GIL, once per matched reader.  Every extra reader (the
-live view, a viewer) then lengthened the simulator's stepping thread and, through its duty
-cycle, slowed the loop (15 % with the live view; 3.5 % asynchronously: bench/bench_viz.py).
-
 No ROS import: the environment must be set before the first DDS participant of the process.
 """
 
@@ -64,15 +58,4 @@ def configure_dds_environment(environ: MutableMapping[str, str] | None = None) -
     return ours
 
 
-PUBLICATION_MODE_VAR = "RMW_FASTRTPS_PUBLICATION_MODE"
-
-
-def configure_publication_mode(environ: MutableMapping[str, str] | None = None) -> str:
-    """Asynchronous DDS writes (a Fast DDS thread sends to the matched readers, outside the GIL)
-    unless the caller set a mode; returns the mode in effect."""
-    env = os.environ if environ is None else environ
-    return env.setdefault(PUBLICATION_MODE_VAR, "ASYNCHRONOUS")
-
-
-__all__ = ["PROFILE_VARS", "PUBLICATION_MODE_VAR", "configure_dds_environment",
-           "configure_publication_mode", "localhost_profile"]
+__all__ = ["PROFILE_VARS", "configure_dds_environment", "localhost_profile"]

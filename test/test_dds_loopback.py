@@ -102,16 +102,6 @@ def test_profile_is_the_shipped_file_and_in_effect() -> None:
     assert env == {"FASTRTPS_DEFAULT_PROFILES_FILE": "/robot/network.xml"}
 
 
-def test_suite_publishes_asynchronously_unless_told() -> None:
-    from capture_planner.dds_profile import PUBLICATION_MODE_VAR, configure_publication_mode
-
-    env: dict[str, str] = {}
-    assert configure_publication_mode(env) == "ASYNCHRONOUS"
-    assert env == {PUBLICATION_MODE_VAR: "ASYNCHRONOUS"}
-    chosen = {PUBLICATION_MODE_VAR: "SYNCHRONOUS"}
-    assert configure_publication_mode(chosen) == "SYNCHRONOUS"  # the caller's mode is kept
-
-
 def test_node_process_has_no_socket_off_loopback() -> None:
     env = dict(os.environ)
     configure_dds_environment(env)

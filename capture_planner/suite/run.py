@@ -65,7 +65,7 @@ class SuiteResult:
 
 
 def _setup_environment(domain_id: int) -> None:
-    from capture_planner.dds_profile import configure_dds_environment, configure_publication_mode
+    from capture_planner.dds_profile import configure_dds_environment
 
     # DDS on loopback only: the shipped Fast DDS profile, unless a profile was chosen already
     # (then the caller's discovery range, LOCALHOST when unset).
@@ -73,7 +73,6 @@ def _setup_environment(domain_id: int) -> None:
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         os.environ.pop("ROS_LOCALHOST_ONLY", None)
     os.environ["ROS_DOMAIN_ID"] = str(domain_id)
-    configure_publication_mode()  # publish() outside the GIL-holding thread's time
     # Small matrices everywhere: one BLAS thread per process (planning and node processes inherit
     # this; threads of a multi-threaded BLAS only contend on 2 cores).
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
