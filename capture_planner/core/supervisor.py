@@ -8,7 +8,8 @@ their inputs and carry out the actions they return:
   ``capture.prediction_period``, from ``capture.search_ahead`` before t0), with which window
   (the whole ``[now + capture.lead_time, now + capture.horizon]`` before a plan is committed; only
   ``capture.refine_window`` around the committed t_f afterwards, so the search refines the
-  committed opportunity and never jumps to another one), and which results are published (the
+  committed opportunity and never jumps to another one; the committed t_f itself when it was a
+  boundary optimum, ``CapturePrediction.constrained``), and which results are published (the
   first; before the commitment one whose t_f moved more than ``capture.t_f_tolerance`` or whose
   grasp point moved more than ``planner.replan_tolerance``; after it one whose grasp point moved
   more than ``capture.refine_tolerance``, at most every ``capture.refine_period``).
