@@ -66,12 +66,12 @@ class ComparingRecorder(HeadlessBagRecorder):
     def _publish_state(self, world: Any) -> None:
         super()._publish_state(world)
         sim = SimpleNamespace(publish_clock=True, pubs=self.pubs, joint_names=self.joint_names,
-                              scene=SimpleNamespace(update=lambda w: None), outbox=OUTBOX)
+                              scene=SimpleNamespace(update=lambda w: None))
         DynamicsSim._publish(sim, world)
 
     def on_measurement(self, t, position, orientation, covariance) -> None:
         super().on_measurement(t, position, orientation, covariance)
-        sim = SimpleNamespace(pubs=self.pubs, world=None, outbox=OUTBOX)
+        sim = SimpleNamespace(pubs=self.pubs, world=None)
         world = SimpleNamespace(t=t, measure_target=lambda: (position, orientation, covariance))
         DynamicsSim._publish_measurement(sim, world)
 
@@ -99,10 +99,6 @@ class ComparingRecorder(HeadlessBagRecorder):
     def on_hold(self, t, hold) -> None:
         super().on_hold(t, hold)
         Planner._execute(self._planner_node(), t, [hold])
-
-
-# the simulator node publishes through its outbox thread; here at once, in order
-OUTBOX = SimpleNamespace(put=lambda publisher, msg: publisher.publish(msg))
 
 
 def test_the_bag_holds_what_the_nodes_publish(tmp_path) -> None:

@@ -21,7 +21,6 @@ steps at once):
 
 from __future__ import annotations
 
-import queue
 import threading
 import time
 from typing import Any
@@ -61,61 +60,6 @@ from capture_planner.nodes.common import (
 from capture_planner.nodes.parameters import declare_node_parameter, follow_clock
 from capture_planner.viz.publishers import TruthScenePublisher
 from capture_planner.world_messages import world_state_messages
-
-#: queued state messages beyond which the stepping thread waits for the publishing thread
-#: (about 5 ticks of state messages, clock and measurements)
-OUTBOX_BACKLOG = 64
-
-
-class _Outbox:
-    """Publishes (publisher, message) pairs in order on a thread of its own.
-
-    ``publish()`` converts the message, serialises it and writes it to every matched reader
-    synchronously (rmw_fastrtps' default), under the GIL; in the stepping thread that work set
-    the thread's rest too (``sim.max_duty``), and each extra reader (a live viewer) slowed the
-    loop.  The messages are built in the stepping thread (they capture its state) and only
-    published here; the queue is unbounded, so none is dropped."""
-
-    def __init__(self, node: Any) -> None:
-        self.node = node
-        self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
-        self._thread: threading.Thread | None = None
-
-    def put(self, publisher: Any, msg: Any) -> None:
-        if self._thread is None:
-            self._thread = threading.Thread(target=self._work, name="dynamics_sim-publish",
-                                            daemon=True)
-            self._thread.start()
-        self._queue.put((publisher, msg))
-
-    def _work(self) -> None:
-        while (item := self._queue.get()) is not None:
-            if isinstance(item, threading.Event):
-                item.set()
-                continue
-            publisher, msg = item
-            try:
-                publisher.publish(msg)
-            except Exception as exc:  # a publisher destroyed at shutdown, a context gone
-                self.node.get_logger().warning(f"state message not published: {exc}",
-                                               throttle_duration_sec=10.0)
-
-    def backlog(self) -> int:
-        """Messages queued and not yet published."""
-        return self._queue.qsize()
-
-    def flush(self, timeout: float = 5.0) -> None:
-        """Wait until everything queued so far is published."""
-        if self._thread is not None and self._thread.is_alive():
-            done = threading.Event()
-            self._queue.put(done)
-            done.wait(timeout)
-
-    def close(self, timeout: float = 5.0) -> None:
-        if self._thread is not None:
-            self._queue.put(None)
-            self._thread.join(timeout)
-            self._thread = None
 
 
 class DynamicsSim(ManagedNode):
@@ -162,7 +106,6 @@ class DynamicsSim(ManagedNode):
         topics = (CLOCK, JOINT_STATES, BASE_ODOM, END_EFFECTOR_POSE, BASE_REACTION_WRENCH,
                   TARGET_TRUTH, TARGET_MEASUREMENT)
         self.pubs = {name: create_topic_publisher(self, name, lifecycle=True) for name in topics}
-        self.outbox = _Outbox(self)
         self.scene = TruthScenePublisher(self, self.scenario, self.world.dyn)  # scene + URDF
         spec = TOPICS[PLANNER_TRAJECTORY]
         # Not gated: a trajectory received while inactive is tracked from the activation on.
@@ -177,11 +120,9 @@ class DynamicsSim(ManagedNode):
         self.start()
 
     def deactivate_node(self) -> None:
-        """Stop stepping and /clock (bounded join), then publish what the last ticks queued."""
+        """Stop stepping and /clock (bounded join)."""
         self.close()
         self._thread = None
-        if getattr(self, "outbox", None) is not None:
-            self.outbox.flush()
 
     def release_node(self) -> None:
         """Cleanup: stop stepping (if still running), the scene's worker, and drop the world."""
@@ -189,8 +130,6 @@ class DynamicsSim(ManagedNode):
         self._thread = None
         if getattr(self, "scene", None) is not None:
             self.scene.close()
-        if getattr(self, "outbox", None) is not None:
-            self.outbox.close()
         self.world = None
 
     # -- trajectory input -------------------------------------------------------------------------
@@ -261,7 +200,6 @@ class DynamicsSim(ManagedNode):
             except FloatingPointError as exc:
                 self.diag.publish(diagnostics.ERROR, str(exc), code=SimCode.DIVERGED,
                                   outcome=RunStatus.ERROR.value)
-                self.outbox.flush()
                 self.finished.set()
                 return
             if world.outcome is not None and not reported:
@@ -272,11 +210,8 @@ class DynamicsSim(ManagedNode):
                     self.diag.publish(diagnostics.ERROR, "timeout: no capture",
                                       sim_time=world.t, trajectories=self.trajectories_accepted,
                                       code=SimCode.TIMEOUT, outcome=RunStatus.TIMEOUT.value)
-                self.outbox.flush()
                 self.finished.set()
                 return
-            if self.outbox.backlog() > OUTBOX_BACKLOG:
-                self.outbox.flush()  # the publishing thread fell behind: wait for it
             # Pace: sim time advances rtf times faster than wall time.  When the machine cannot
             # keep that pace, still rest in proportion to the tick (sim.max_duty of the GIL and of
             # a core at most), so the nodes sharing this process keep up: the run slows down
@@ -295,15 +230,15 @@ class DynamicsSim(ManagedNode):
         if measurement is None:  # lost (sensor.dropout)
             return
         pos, quat, cov = measurement
-        self.outbox.put(self.pubs[TARGET_MEASUREMENT],
-                        pose_with_covariance_to_msg(world.t, WORLD, pos, quat, cov))
+        self.pubs[TARGET_MEASUREMENT].publish(pose_with_covariance_to_msg(world.t, WORLD, pos, quat,
+                                                                          cov))
 
     def _publish(self, world: CaptureWorld) -> None:
         t = world.t
         if self.publish_clock:
-            self.outbox.put(self.pubs[CLOCK], clock_to_msg(t))
+            self.pubs[CLOCK].publish(clock_to_msg(t))
         for topic, msg in world_state_messages(world, self.joint_names):
-            self.outbox.put(self.pubs[topic], msg)
+            self.pubs[topic].publish(msg)
         self.scene.update(world)
 
     def _report_capture(self, world: CaptureWorld) -> None:
