@@ -29,10 +29,9 @@ missed.  The ``reachable`` predicate is the arm model's; apply ``reach_margin`` 
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from typing import Any
 
@@ -402,8 +401,8 @@ def find_capture_time(state: TargetState, props: TargetProperties, settings: Cap
         if not bool(np.all(ev.feasible(r_near))):
             constrained = True
             reason += "; the optimum is at the boundary of the workspace"
-    return dataclasses.replace(_prediction(CaptureStatus.OK, reason, best, runner),
-                               constrained=constrained)
+    return replace(_prediction(CaptureStatus.OK, reason, best, runner),
+                   constrained=constrained)
 
 
 # --------------------------------------------------------------------------------------------

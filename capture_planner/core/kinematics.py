@@ -89,6 +89,9 @@ class ArmKinematics:
             rng = np.random.default_rng(0)
             seeds = self.lower + rng.random((max_seeds, self.n)) * (self.upper - self.lower)
         self.seeds = seeds
+        # (v0 [m] in base axes, radius [m]) of the virtual manipulator (:func:`virtual_reach`):
+        # with the system COM fixed no point beyond the ball about r_c + R0 v0 is reachable
+        self.virtual_reach = virtual_reach(m)
         self._mapped: dict[tuple[str, int, int], FastFunction] = {}
 
     def _map(self, step: ca.Function, k: int) -> FastFunction:
@@ -171,12 +174,6 @@ class ArmKinematics:
         sols = self._solve(self._step_com, target, [np.atleast_1d(attitude), _as3(com)], seeds)
         return _sort(sols, reference)
 
-    def reachable_fixed_com(self, points: np.ndarray, attitude: float | np.ndarray,
-                            com: np.ndarray, seeds: np.ndarray | None = None,
-                            iterations: int = 30) -> np.ndarray:
-        """Batched reach test: bool per point (k, dim) [m], IK with fixed system COM."""
-        return self.reach_fixed_com(points, attitude, com, seeds, iterations=iterations)[0]
-
     def reach_fixed_com(self, points: np.ndarray, attitude: float | np.ndarray, com: np.ndarray,
                         seeds: np.ndarray | None = None, first_seeds: np.ndarray | None = None,
                         iterations: int = 30, tol: float = 1e-7
@@ -250,15 +247,6 @@ class ArmKinematics:
             keep = ~done & ~good[owner]
             owner, th = owner[keep], th_new.reshape(self.n, size)[:, :m][:, keep]
 
-    @property
-    def virtual_reach(self) -> tuple[np.ndarray, float] | None:
-        """(v0 [m] in base axes, radius [m]) of the virtual manipulator: with the system COM
-        r_c fixed, r_e - r_c = R0 v0 + sum_b R_b(theta) v_b, every v_b constant in body b
-        (Vafa and Dubowsky's virtual manipulator), so |r_e - r_c - R0 v0| <= sum |v_b|: points
-        outside that ball cannot be reached.  None for arms with prismatic joints."""
-        if not hasattr(self, "_virtual_reach"):
-            self._virtual_reach = virtual_reach(self.dyn.model)
-        return self._virtual_reach
 
     def nearest_fixed_base(self, target: np.ndarray, base_pose: np.ndarray,
                            reference: np.ndarray) -> IKSolution | None:
@@ -282,7 +270,9 @@ class ArmKinematics:
 
 def virtual_reach(model: RobotModel) -> tuple[np.ndarray, float] | None:
     """Virtual manipulator of a revolute tree at a fixed system COM: (v0 [m] in base axes, reach
-    radius sum_{b>0} |v_b| [m]); see :attr:`ArmKinematics.virtual_reach`.
+    radius sum_{b>0} |v_b| [m]); r_e - r_c = R0 v0 + sum_b R_b(theta) v_b
+    with every v_b constant in body b (Vafa and Dubowsky's virtual manipulator), so
+    |r_e - r_c - R0 v0| <= sum |v_b|; None for arms with prismatic joints.
 
     r_e - r_c = (p_ee - p_0) - sum_j m_j / M (p_j - p_0 + R_j c_j), and p_a = p_parent(a) +
     R_parent(a) t_a (t_a: the joint origin in the parent frame), so body b carries
