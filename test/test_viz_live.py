@@ -104,6 +104,27 @@ async def _client(port: int, deadline: float) -> dict[str, Any]:
     return out
 
 
+def _graph_node_names(domain_id: int) -> set[str]:
+    """Names of the ROS nodes on ``domain_id`` (a participant of this test's own, 3 s)."""
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.signals import SignalHandlerOptions
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        node = Node("graph_probe", context=ctx)
+        names: set[str] = set()
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline:
+            names |= set(node.get_node_names())
+            time.sleep(0.2)
+        node.destroy_node()
+        return names - {"graph_probe"}
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
 @pytest.fixture(scope="module")
 def live_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[SuiteResult, dict[str, Any]]:
     bag = tmp_path_factory.mktemp("live") / "paper.mcap"
@@ -114,6 +135,7 @@ def live_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[SuiteResult, dic
     thread.start()
     try:
         seen = asyncio.run(_client(port, time.monotonic() + 120.0))
+        seen["graph_nodes"] = _graph_node_names(domain_id=93)  # while the suite still runs
     finally:
         thread.join(300.0)
     result = box["r"]
@@ -154,6 +176,30 @@ def test_live_messages_decode_with_the_ros_definitions(live_run) -> None:
                 assert msg.markers and all(m.header.frame_id == "world" for m in msg.markers)
             elif topic == "/joint_states":
                 assert list(msg.name) == ["joint1", "joint2"] and len(msg.position) == 2
+
+
+def test_suite_live_view_forwards_the_recorders_bytes_and_adds_no_reader(live_run) -> None:
+    """In the suite the live view is fed by the recorder: it is no ROS node (no DDS reader a
+    publisher would write to), and what the client got on each topic is a run of consecutive
+    bag messages, the same bytes with the same log times."""
+    result, seen = live_run
+    assert {"recorder", "dynamics_sim", "planner"} <= seen["graph_nodes"]  # discovery worked
+    assert "live_view" not in seen["graph_nodes"]
+    bag = {}
+    for m in BagReader(result.bag).messages():
+        bag.setdefault(m.topic, []).append((m.log_time_ns, bytes(m.data)))
+    checked = 0
+    for topic, got in seen["messages"].items():
+        if topic == FRAMES:
+            continue
+        if topic in ("/robot_description",):  # latched: also sent again on subscription
+            assert got[0][1] == bag[topic][0][1]
+            continue
+        recorded = bag[topic]
+        first = recorded.index(got[0])
+        assert recorded[first:first + len(got)] == got, topic
+        checked += len(got)
+    assert checked > 20
 
 
 def test_live_server_listens_on_loopback_only_and_stops(live_run) -> None:

@@ -60,6 +60,8 @@ from capture_planner.bag import DEFAULT_CHUNK_SIZE, BagWriter
 from capture_planner.cli_flags import add_output
 
 _STOP = object()
+#: The live view's feed is sent when the queue runs empty, or once this much waits [bytes].
+_FEED_BATCH_BYTES = 1 << 16
 #: rclpy gives every subscription QoS event handlers (incompatible QoS / type warnings) unless
 #: told otherwise; each is a waitable the Python executor adds to its wait set on every wake-up.
 #: With one subscription per suite topic they made up a third of the recorder's CPU per message
@@ -146,6 +148,7 @@ class Recorder(LifecycleNode):
         self._diag_timer = None
         self._bag: BagWriter | None = None
         self._thread: threading.Thread | None = None
+        self._feed: Any = None  # the live view's pipe (attach_feed)
         self.autostart = bool(self.declare_parameter("autostart", autostart, ParameterDescriptor(
             description="Configure and activate at start-up; false: wait for the lifecycle "
             "transitions (lifecycle_msgs/srv/ChangeState).", read_only=True)).value)
@@ -271,14 +274,35 @@ class Recorder(LifecycleNode):
         self._bag.write(topic, data, log, pub)
         self._written[topic] += 1
 
+    def attach_feed(self, feed: Any) -> None:
+        """Hand every recorded message, after its bag write, to ``feed`` (a
+        ``viz.live_feed.FeedWriter``: the live view's pipe); set before the node spins.  The
+        writer thread flushes it whenever the queue runs empty, so the live view lags the bag by
+        one batch at most; a feed whose reader went away is dropped, the bag goes on."""
+        self._feed = feed
+
+    def _feed_flush(self) -> None:
+        from capture_planner.viz.live_feed import FeedClosed
+
+        try:
+            self._feed.flush()
+        except FeedClosed as exc:
+            self.get_logger().warning(f"live view feed closed ({exc}); recording goes on")
+            self._feed = None
+
     def _writer_loop(self) -> None:
         last_flush = time.monotonic()
         dirty = False
         while True:
             try:
-                item = self._queue.get(timeout=0.2)
+                item = self._queue.get_nowait()
             except queue.Empty:
-                item = None
+                if self._feed is not None:  # the queue ran empty: send the batch
+                    self._feed_flush()
+                try:
+                    item = self._queue.get(timeout=0.2)
+                except queue.Empty:
+                    item = None
             if item is _STOP:
                 break
             if item is not None and self.error is None:
@@ -287,6 +311,10 @@ class Recorder(LifecycleNode):
                     dirty = True
                 except Exception as exc:  # keep draining; report on /diagnostics
                     self.error = f"{type(exc).__name__}: {exc}"
+            if item is not None and self._feed is not None:
+                self._feed.add(item[0], item[1], item[2])
+                if len(self._feed.pending) >= _FEED_BATCH_BYTES:  # a long burst: send it on
+                    self._feed_flush()
             now = time.monotonic()
             if dirty and self._flush_interval > 0 and now - last_flush >= self._flush_interval:
                 try:
@@ -369,6 +397,13 @@ class Recorder(LifecycleNode):
                         self._write(*item)
                     except Exception as exc:
                         self.error = f"{type(exc).__name__}: {exc}"
+            if self._feed is not None:  # the live view sees the end of the run
+                try:
+                    self._feed.flush()
+                except Exception:
+                    pass
+                self._feed.close()
+                self._feed = None
             for topic, typ in self.topic_types.items():
                 if not self._bag.has_topic(topic):
                     try:

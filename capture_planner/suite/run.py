@@ -252,8 +252,8 @@ def run_suite(config: str | Path | None = None, bag: str | Path | None = None,
         monitor_node = Node("capture_suite", context=ctx, namespace=namespace)
         monitor = _Monitor(monitor_node, progress)
         nodes += [recorder, monitor_node]
-        if live:  # the live view (Foxglove WebSocket) in a process of its own
-            live_proc = _start_live_view(config, live_host, live_port, namespace, quiet)
+        if live:  # the live view (Foxglove WebSocket) in a process of its own, fed by the recorder
+            live_proc = _start_live_view(recorder, config, live_host, live_port, namespace, quiet)
         if processes:
             for name, module in NODE_MODULES.items():
                 args = [sys.executable, "-m", module, *cli, *sim_args] \
@@ -305,10 +305,10 @@ def run_suite(config: str | Path | None = None, bag: str | Path | None = None,
     except Exception as exc:
         result.error = f"{type(exc).__name__}: {exc}"
     finally:
-        for c in children + ([live_proc] if live_proc is not None else []):
+        for c in children:
             if c.poll() is None:
                 c.send_signal(signal.SIGINT)
-        for c in children + ([live_proc] if live_proc is not None else []):
+        for c in children:
             try:
                 c.wait(timeout=10)
             except subprocess.TimeoutExpired:
@@ -321,7 +321,9 @@ def run_suite(config: str | Path | None = None, bag: str | Path | None = None,
                 close()
         if nodes:
             _drain(nodes[0])
-            result.counts = nodes[0].close()
+            result.counts = nodes[0].close()  # and the live view's feed: it sees end of file
+        if live_proc is not None:
+            _stop_process(live_proc)
             from capture_planner.nodes.common import published_counts
 
             for n in nodes:  # in-process nodes: what they published, to check the bag against
@@ -341,22 +343,45 @@ READY_NODES = ("target_estimator", "capture_time", "planner", "dynamics_sim")
 CLOCK_NODE = "dynamics_sim"
 
 
-def _start_live_view(config: Path, host: str, port: int, namespace: str,
+def _start_live_view(recorder: Any, config: Path, host: str, port: int, namespace: str,
                      quiet: bool) -> subprocess.Popen:
-    """The ``live_view`` node in a process of its own: the Foxglove server, its raw
-    subscriptions to every topic and their executor cost about as much CPU as the recorder
-    (``bench/profile_suite.py --live``); in the suite's process they would share its GIL with
-    the simulator and the estimator.  It dies with the suite (parent-death signal)."""
+    """The live view in a process of its own (the Foxglove server and its frame transforms,
+    away from the suite's GIL), fed by ``recorder`` over a pipe (``viz.live_feed``): it adds no
+    DDS reader, so no publisher writes a message once more for it.  It ends at the feed's end of
+    file (the recorder closed) and dies with the suite (parent-death signal)."""
     from capture_planner.core.lifeline import preexec_die_with_parent
+    from capture_planner.viz.live_feed import FeedWriter
 
-    args = [sys.executable, "-m", "capture_planner.nodes.live_view", "--host", host, "--port",
-            str(port), "--config", str(config)]
-    if namespace:
-        args += ["--ros-args", "-r", f"__ns:={namespace}"]
-    return subprocess.Popen(args, env=dict(os.environ),
-                            stdout=subprocess.DEVNULL if quiet else None,
-                            stderr=subprocess.DEVNULL if quiet else None,
-                            preexec_fn=preexec_die_with_parent)
+    args = [sys.executable, "-m", "capture_planner.nodes.live_view", "--feed", "stdin",
+            "--host", host, "--port", str(port), "--config", str(config),
+            "--namespace", namespace]
+    read_end, write_end = os.pipe()
+    try:
+        proc = subprocess.Popen(args, env=dict(os.environ), stdin=read_end,
+                                stdout=subprocess.DEVNULL if quiet else None,
+                                stderr=subprocess.DEVNULL if quiet else None,
+                                preexec_fn=preexec_die_with_parent)
+    except BaseException:
+        os.close(write_end)
+        raise
+    finally:
+        os.close(read_end)
+    recorder.attach_feed(FeedWriter(write_end))
+    return proc
+
+
+def _stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> None:
+    """Let ``proc`` end by itself, then SIGINT, then SIGKILL."""
+    for step in (None, signal.SIGINT, signal.SIGKILL):
+        if proc.poll() is not None:
+            return
+        if step is not None:
+            proc.send_signal(step)
+        try:
+            proc.wait(timeout=timeout)
+            return
+        except subprocess.TimeoutExpired:
+            pass
 
 
 def _wait_live_view(proc: subprocess.Popen, host: str, port: int, timeout: float) -> None:
