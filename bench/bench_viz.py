@@ -136,9 +136,10 @@ def _suite_cpu() -> tuple[float, float]:
 
 
 def one_run(config: str, folder: Path, variant: str, domain: int, paced: bool
-            ) -> tuple[float, Path, int, float, float]:
+            ) -> tuple[float, Path, int, float, float, float]:
     """(real-time factor, bag, messages the client received, suite process CPU [ms per sim s],
-    live-view process CPU [ms per sim s])."""
+    live-view process CPU [ms per sim s], the client process's CPU [ms per sim s of the run:
+    a viewer on this machine competes for its two cores])."""
     import subprocess
 
     bag = folder / f"{variant}-{time.monotonic_ns()}.mcap"
@@ -160,15 +161,23 @@ def one_run(config: str, folder: Path, variant: str, domain: int, paced: bool
 
     result = run_suite(config, bag, domain_id=domain, timeout=240.0, quiet=True,
                        extra_ros_args=extra, live=live, live_port=port, progress=progress)
-    received = 0
+    received, client_cpu = 0, 0.0
     if client is not None:
+        import psutil
+
+        try:
+            ct = psutil.Process(client.pid).cpu_times()
+            client_cpu = ct.user + ct.system
+        except psutil.Error:
+            pass
         out, _ = client.communicate("", timeout=20)
         received = int(out.strip() or 0)
     if result.error:
         print(f"  ({variant}: {result.error})")
     (s0, c0, l0), (s1, c1, l1) = marks[0], marks[-1]
     sim = max(s1 - s0, 1e-9)
-    return achieved_rtf(bag), bag, received, (c1 - c0) * 1e3 / sim, (l1 - l0) * 1e3 / sim
+    return (achieved_rtf(bag), bag, received, (c1 - c0) * 1e3 / sim, (l1 - l0) * 1e3 / sim,
+            client_cpu * 1e3 / max(achieved_sim_span(bag), 1e-9))
 
 
 def achieved_sim_span(bag: Path) -> float:
@@ -265,12 +274,13 @@ def main() -> None:
               "(alternating)")
         for r in range(args.repeats):
             for v in variants:
-                f, _, received, suite_ms, live_ms = one_run(args.config, folder, v, args.domain,
-                                                            paced=False)
+                f, _, received, suite_ms, live_ms, client_ms = one_run(
+                    args.config, folder, v, args.domain, paced=False)
                 rtf[v].append(f)
                 cpu[v].append(suite_ms)
                 extra = (f", client received {received} messages, live-view process "
-                         f"{live_ms:.0f} ms CPU per sim s") if v == "scene+live" else ""
+                         f"{live_ms:.0f} ms CPU per sim s, client process {client_ms:.0f}"
+                         ) if v == "scene+live" else ""
                 print(f"  run {r + 1} {v:11s}: {f:6.2f}x, suite process {suite_ms:.0f} ms CPU per "
                       f"sim s{extra}  (load {os.getloadavg()[0]:.2f})")
         base = statistics.median(rtf["baseline"])
@@ -291,7 +301,7 @@ def main() -> None:
               f"(+{per_tick / tick_ms * 100:.0f} % of the stepping thread's work if it were built "
               f"there; it is built on a worker thread)")
         print("(b) animation of the paper run (paced, configured factor)")
-        _, bag, _, _, _ = one_run(args.config, folder, "scene", args.domain, paced=True)
+        _, bag, *_ = one_run(args.config, folder, "scene", args.domain, paced=True)
         from capture_planner.viz.animate import animate_bag, load_animation
 
         times = []

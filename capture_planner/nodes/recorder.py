@@ -60,7 +60,10 @@ from capture_planner.bag import DEFAULT_CHUNK_SIZE, BagWriter
 from capture_planner.cli_flags import add_output
 
 _STOP = object()
-#: The live view's feed is sent when the queue runs empty, or once this much waits [bytes].
+#: The live view's feed goes out in batches: every _FEED_PERIOD_S [s] (a viewer draws at 60 Hz
+#: at most; one write and one wake-up of the live view per batch, not per message), or as soon
+#: as _FEED_BATCH_BYTES wait.
+_FEED_PERIOD_S = 0.02
 _FEED_BATCH_BYTES = 1 << 16
 #: rclpy gives every subscription QoS event handlers (incompatible QoS / type warnings) unless
 #: told otherwise; each is a waitable the Python executor adds to its wait set on every wake-up.
@@ -277,8 +280,8 @@ class Recorder(LifecycleNode):
     def attach_feed(self, feed: Any) -> None:
         """Hand every recorded message, after its bag write, to ``feed`` (a
         ``viz.live_feed.FeedWriter``: the live view's pipe); set before the node spins.  The
-        writer thread flushes it whenever the queue runs empty, so the live view lags the bag by
-        one batch at most; a feed whose reader went away is dropped, the bag goes on."""
+        writer thread sends it in batches (``_FEED_PERIOD_S``), so the live view lags the bag by
+        20 ms at most; a feed whose reader went away is dropped, the bag goes on."""
         self._feed = feed
 
     def _feed_flush(self) -> None:
@@ -292,17 +295,16 @@ class Recorder(LifecycleNode):
 
     def _writer_loop(self) -> None:
         last_flush = time.monotonic()
+        feed_sent = last_flush  # the live view's feed: last batch sent (monotonic s)
         dirty = False
         while True:
+            timeout = 0.2
+            if self._feed is not None and self._feed.pending:
+                timeout = min(timeout, max(0.0, feed_sent + _FEED_PERIOD_S - time.monotonic()))
             try:
-                item = self._queue.get_nowait()
+                item = self._queue.get(timeout=timeout) if timeout > 0 else self._queue.get_nowait()
             except queue.Empty:
-                if self._feed is not None:  # the queue ran empty: send the batch
-                    self._feed_flush()
-                try:
-                    item = self._queue.get(timeout=0.2)
-                except queue.Empty:
-                    item = None
+                item = None
             if item is _STOP:
                 break
             if item is not None and self.error is None:
@@ -311,10 +313,13 @@ class Recorder(LifecycleNode):
                     dirty = True
                 except Exception as exc:  # keep draining; report on /diagnostics
                     self.error = f"{type(exc).__name__}: {exc}"
-            if item is not None and self._feed is not None:
-                self._feed.add(item[0], item[1], item[2])
-                if len(self._feed.pending) >= _FEED_BATCH_BYTES:  # a long burst: send it on
+            if self._feed is not None:
+                if item is not None:
+                    self._feed.add(item[0], item[1], item[2])
+                if self._feed.pending and (time.monotonic() - feed_sent >= _FEED_PERIOD_S or
+                                           len(self._feed.pending) >= _FEED_BATCH_BYTES):
                     self._feed_flush()
+                    feed_sent = time.monotonic()
             now = time.monotonic()
             if dirty and self._flush_interval > 0 and now - last_flush >= self._flush_interval:
                 try:
