@@ -298,3 +298,52 @@ def test_replay_same_messages_order_and_scaled_timing(tmp_path: Path, ros_contex
     assert len(clocks) >= 10
     assert clocks == sorted(clocks)
     assert recorded[0].log_time_ns <= clocks[0] and clocks[-1] <= recorded[-1].log_time_ns
+
+
+def test_live_feed_gets_the_bags_bytes_and_a_dead_reader_costs_the_bag_nothing(
+        tmp_path: Path, ros_context: Any, ros_context_factory: Any) -> None:
+    """The recorder's feed (``attach_feed``): the frames a reader gets are the bag's messages,
+    same bytes, same log times, in order; once the reader goes away, recording goes on and the
+    bag still holds every message."""
+    from capture_planner.viz.live_feed import FeedWriter, read_frames
+
+    topics = [cm.JOINT_STATES, cm.BASE_ODOM]
+    bag = tmp_path / "feed.mcap"
+    rec, rex = _make_recorder(ros_context_factory, bag, topics)
+    r_fd, w_fd = os.pipe()
+    rec.attach_feed(FeedWriter(w_fd))
+    frames: list[tuple[str, bytes, int]] = []
+    reader_stream = os.fdopen(r_fd, "rb")
+    node = Node("feed_publisher", context=ros_context)
+    try:
+        pubs = {t: node.create_publisher(cm.topic_type(t), t, cm.topic_qos(t)) for t in topics}
+        _wait_matched(node, pubs, rec)
+        for i in range(30):
+            for t in topics:
+                pubs[t].publish(_sample(t, i))
+
+        def read() -> None:
+            for frame in read_frames(reader_stream):
+                frames.append(frame)
+                if len(frames) == 60:
+                    return
+
+        reader = threading.Thread(target=read, daemon=True)
+        reader.start()
+        reader.join(15.0)
+        assert len(frames) == 60
+        reader_stream.close()  # the live view exits: the feed's next write fails
+        for i in range(30, 60):
+            for t in topics:
+                pubs[t].publish(_sample(t, i))
+        assert wait_for(lambda: rec.received_counts == {t: 60 for t in topics}, 15.0)
+        assert wait_for(lambda: rec.feed.closed, 5.0)  # closed once its reader went away
+        status = diag.status_to_dict(rec.status())["values"]
+        counts = _stop(rec, rex)
+    finally:
+        node.destroy_node()
+    assert counts == {t: 60 for t in topics}
+    recorded = [(m.topic, bytes(m.data), m.log_time_ns)
+                for m in BagReader(bag).messages(log_time_order=False)]
+    assert frames == recorded[:60]  # the bag's order, bytes and log times
+    assert status["live_feed_open"] is False and status["live_feed_frames"] >= 60

@@ -284,6 +284,11 @@ class Recorder(LifecycleNode):
         20 ms at most; a feed whose reader went away is dropped, the bag goes on."""
         self._feed = feed
 
+    @property
+    def feed(self) -> Any:
+        """The attached live view feed (None: none)."""
+        return self._feed
+
     def _feed_flush(self) -> None:
         from capture_planner.viz.live_feed import FeedClosed
 
@@ -291,7 +296,6 @@ class Recorder(LifecycleNode):
             self._feed.flush()
         except FeedClosed as exc:
             self.get_logger().warning(f"live view feed closed ({exc}); recording goes on")
-            self._feed = None
 
     def _writer_loop(self) -> None:
         last_flush = time.monotonic()
@@ -362,6 +366,9 @@ class Recorder(LifecycleNode):
             level, message = diag.OK, "recording"
         values: dict[str, Any] = {"bag": str(self.bag_path), "messages_received": received,
                                   "messages_written": written, "queue_depth": depth}
+        if self._feed is not None:
+            values.update(live_feed_frames=self._feed.sent, live_feed_dropped=self._feed.dropped,
+                          live_feed_open=not self._feed.closed)
         for sub in self._subs:
             topic = sub.topic_name
             values[f"received{topic}"] = self._received.get(topic, 0)
@@ -408,7 +415,6 @@ class Recorder(LifecycleNode):
                 except Exception:
                     pass
                 self._feed.close()
-                self._feed = None
             for topic, typ in self.topic_types.items():
                 if not self._bag.has_topic(topic):
                     try:
