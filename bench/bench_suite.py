@@ -11,7 +11,8 @@
     2 cm alternately (each one moves the grasp point beyond ``planner.replan_tolerance``, so it
     triggers a new prediction and a replan).  Goal: planning bound 0.5 s (the planner's
     best-estimator goal) + 50 ms = 0.55 s.  The estimate -> /capture/prediction share is printed
-    too.
+    too.  With a free-floating base (``--config config/servicer_7dof.yaml``): the nominal spatial
+    plan, the shift 2 cm towards the base, goal 1.5 s.
 (b) The simulator's real-time factor on the paper scenario: ``core.world.CaptureWorld`` stepped
     for 40 s of sim time tracking the paper plan (pure stepping), and the ``dynamics_sim`` node
     publishing at its default rate with ``sim.real_time_factor`` 1000 and ``sim.max_duty`` 1 (alone
@@ -74,6 +75,8 @@ from capture_planner.nodes.planner import Planner
 ROOT = Path(__file__).resolve().parents[1]
 PLANNING_BOUND_S = 0.5
 GOAL_LATENCY_S = PLANNING_BOUND_S + 0.050
+#: A free-floating (6-DOF) base: the spatial planner's goal, estimate -> trajectory.
+GOAL_LATENCY_SPATIAL_S = 1.5
 GOAL_RTF = 20.0
 
 
@@ -193,13 +196,25 @@ def bench_latency(config: Path, domain: int, repeats: int, verbose: bool = False
 
         stamp = 10.0
         set_clock(stamp)
+        n = len(theta0)
         pubs[JOINT_STATES].publish(joint_state_to_msg(stamp, list(planner.joint_names), theta0,
-                                                      np.zeros(2), np.zeros(2)))
-        pubs[BASE_ODOM].publish(odometry_to_msg(stamp, "world", "base_link", np.zeros(3),
-                                                yaw_to_quaternion(0.0), np.zeros(3), np.zeros(3)))
+                                                      np.zeros(n), np.zeros(n)))
+        spatial = s["scenario.root_joint"] == "free"
+        base = np.asarray(s["initial.base_pose"], float)
+        if spatial:  # [x, y, z, qx, qy, qz, qw]
+            base_position, base_q = base[:3], base[3:]
+        else:  # [x, y, yaw] (empty: the origin)
+            base = base if base.size else np.zeros(3)
+            base_position, base_q = np.r_[base[:2], 0.0], yaw_to_quaternion(float(base[2]))
+        pubs[BASE_ODOM].publish(odometry_to_msg(stamp, "world", "base_link", base_position,
+                                                base_q, np.zeros(3), np.zeros(3)))
         wait_for(lambda: planner._joints is not None, 5.0)
-        # Shift towards joint 1 (the paper's grasp point is 5 mm inside the reach margin).
-        shift = np.array([-0.864, -0.502, 0.0]) * 0.02
+        if spatial:  # 2 cm towards the base (the servicer's grasp point is reached from it)
+            d = base_position - predict(truth_t0, props, 0.0).position
+            shift = d / np.linalg.norm(d) * 0.02
+        else:  # towards joint 1 (the paper's grasp point is 5 mm inside the reach margin)
+            shift = np.array([-0.864, -0.502, 0.0]) * 0.02
+        goal = GOAL_LATENCY_SPATIAL_S if spatial else GOAL_LATENCY_S
         first: float | None = None
         latencies: list[float] = []
         to_prediction: list[float] = []
@@ -248,7 +263,7 @@ def bench_latency(config: Path, domain: int, repeats: int, verbose: bool = False
                 pl = (f"{preds[0][0] - t_send:.4f} s to the prediction, " if preds else "")
                 print(f"   estimate {i} (stamp {stamp:.2f}, shift {i % 2 * 2} cm): {pl}"
                       f"{lat:.4f} s to the trajectory")
-        median_line("estimate -> trajectory (replans)", latencies, GOAL_LATENCY_S, "s", False)
+        median_line("estimate -> trajectory (replans)", latencies, goal, "s", False)
         if to_prediction:
             print(f"   {'of which estimate -> /capture/prediction':44s} median "
                   f"{statistics.median(to_prediction):8.4f} s")
