@@ -12,7 +12,8 @@
     triggers a new prediction and a replan).  Goal: planning bound 0.5 s (the planner's
     best-estimator goal) + 50 ms = 0.55 s.  The estimate -> /capture/prediction share is printed
     too.  With a free-floating base (``--config config/servicer_7dof.yaml``): the nominal spatial
-    plan, the shift 2 cm towards the base, goal 1.5 s.
+    plan, the shift 2 cm towards the base, goal 1.5 s; its first reachable opportunity is
+    searched from 36 s on (``--start 36 --end 44``).
 (b) The simulator's real-time factor on the paper scenario: ``core.world.CaptureWorld`` stepped
     for 40 s of sim time tracking the paper plan (pure stepping), and the ``dynamics_sim`` node
     publishing at its default rate with ``sim.real_time_factor`` 1000 and ``sim.max_duty`` 1 (alone
@@ -144,7 +145,8 @@ def median_line(label: str, values: list[float], goal: float, unit: str, higher_
 
 
 # ================================================================================ (a) latency
-def bench_latency(config: Path, domain: int, repeats: int, verbose: bool = False) -> None:
+def bench_latency(config: Path, domain: int, repeats: int, verbose: bool = False,
+                  start: float | None = None, end: float | None = None) -> None:
     print("(a) latency: new /target/state estimate -> /planner/trajectory "
           "(capture_time + planner in one process)")
     s = load_scenario(config)
@@ -219,10 +221,18 @@ def bench_latency(config: Path, domain: int, repeats: int, verbose: bool = False
         latencies: list[float] = []
         to_prediction: list[float] = []
         missed = 0
+        # estimates are searched from capture.search_ahead before t0, planned from
+        # planner.plan_ahead before it (0: no bound)
+        aheads = [a for a in (float(s["capture.search_ahead"]), float(s["planner.plan_ahead"]))
+                  if a > 0]
+        first_stamp = max(stamp, t0 - min(aheads)) if aheads else stamp
+        first_stamp = first_stamp if start is None else float(start)
+        last_stamp = t0 - 1.0 if end is None else float(end)
         for i in range(repeats + 1):
-            stamp = 10.0 + i * max(period, 0.1) * 1.01  # each estimate is searched (period)
-            if stamp > t0 - 1.0:
-                print(f"   stopping at {i} estimates: the clock must stay before t0 = {t0} s")
+            stamp = first_stamp + i * max(period, 0.1) * 1.01  # each estimate is searched
+            if stamp > last_stamp:
+                print(f"   stopping at {i} estimates: the clock stays before {last_stamp} s "
+                      "(--end; default t0 - 1 s)")
                 break
             set_clock(stamp)
             truth = predict(truth_t0, props, stamp - t0)
@@ -361,10 +371,15 @@ def main() -> int:
     ap.add_argument("--domain", type=int, default=185)
     ap.add_argument("--skip", default="", help="letters of sections to skip, e.g. 'b'")
     ap.add_argument("--verbose", action="store_true", help="print every timed estimate in (a)")
+    ap.add_argument("--start", type=float, default=None,
+                    help="(a): sim time of the first estimate [s] (default: when estimates are "
+                    "searched and planned, capture.search_ahead / planner.plan_ahead before t0)")
+    ap.add_argument("--end", type=float, default=None,
+                    help="(a): no estimate after this sim time [s] (default t0 - 1 s)")
     a = ap.parse_args()
     config = a.config.resolve()
     if "a" not in a.skip:
-        bench_latency(config, a.domain, a.repeats, a.verbose)
+        bench_latency(config, a.domain, a.repeats, a.verbose, a.start, a.end)
     if "b" not in a.skip:
         bench_world(config, a.sim_repeats)
         bench_dynamics_sim(config, a.domain, a.sim_repeats)
