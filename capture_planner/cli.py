@@ -37,6 +37,12 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    import faulthandler
+    import signal
+
+    # ``kill -USR1 <pid>`` prints every thread's stack to stderr: a plan that seems to hang can
+    # be diagnosed in the field without a debugger
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     args = _parser().parse_args(argv)
     try:
         scenario = load_scenario(args.config)

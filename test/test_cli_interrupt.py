@@ -50,7 +50,14 @@ def test_ctrl_c_during_sampling(tmp_path: Path) -> None:
         assert len(workers) >= 2, "sample workers never started"
         time.sleep(1.0)
         proc.send_signal(signal.SIGINT)  # what Ctrl-C sends (the workers ignore it by design)
-        out, _ = proc.communicate(timeout=30)
+        try:
+            out, _ = proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGUSR1)  # the CLI prints every thread's stack (faulthandler)
+            time.sleep(2.0)
+            proc.kill()
+            out, _ = proc.communicate()
+            raise AssertionError(f"no exit within 30 s of Ctrl-C; stacks:\n{out[-6000:]}") from None
     finally:
         if proc.poll() is None:
             proc.kill()

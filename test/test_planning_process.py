@@ -115,7 +115,10 @@ def test_close_stops_a_start_in_progress() -> None:
 
     t = threading.Thread(target=start)
     t.start()
-    time.sleep(0.5)
+    deadline = time.monotonic() + 20.0  # the process exists (a loaded machine spawns slowly)
+    while pp._proc is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert pp._proc is not None and pp.status is PlannerProcessStatus.STARTING
     pid = pp._proc.pid
     pp.close()
     t.join(timeout=20)
