@@ -87,6 +87,16 @@ def spatial(config: str, repeat: int, warm_solves: int, mh: bool) -> int:
          f"\n      {len(results)} starts (branch, iterations, J): "
          + ", ".join(f"({r.branch}, {r.iterations}, {r.cost:.2e})" for r in results)
          + f"; best J = {nominal.cost:.3e}")
+    with SampleSolver(ocp, workers=2) as pool:
+        pool.start()
+        par = []
+        for _ in range(repeat):
+            nominal_par, results_par = ocp.solve_branches(theta0, r_ef, t_f, pose0,
+                                                          solve_many=pool.solve_many)
+            par.append(nominal_par.solve_time)
+    line("cold, branches side by side (2 workers)", float(np.median(par)), GOAL_SPATIAL_COLD_S,
+         math.nan, f"\n      same best J: {nominal_par.cost == nominal.cost} "
+         f"({len(results_par)} starts; what the planning process does)")
     rng = np.random.default_rng(0)
     times, iters, n_ok = [], [], 0
     split = np.zeros(4)  # IPOPT process time: Hessian, Jacobian, other callbacks, total

@@ -125,3 +125,31 @@ def test_servicer_sigma_plan_13_points():
         _no_nan(plan)
     finally:
         cp.close()
+
+
+def test_cold_branches_side_by_side_give_the_one_after_the_other_result():
+    """A cold spatial solve's IK branches in the worker processes (``solve_many``): the same
+    branches, iterations, costs and trajectories as solved one after the other."""
+    from capture_planner.core.sampling import SampleSolver
+
+    s = small(SERVICER, **{"planner.intervals": 6, "planner.max_branches": 3,
+                           "planner.branch_screen_ratio": 1e6})
+    cp = CapturePlanner(s.with_overrides(**{"planner.workers": 1}))
+    try:
+        th0 = np.asarray(s["initial.joint_positions"], float)
+        pose0 = np.asarray(s["initial.base_pose"], float)
+        r_ef = cp.ocp.kin.position_fixed_base(th0, pose0) + np.array([0.2, 0.1, 0.15])
+        best_seq, seq = cp.ocp.solve_branches(th0, r_ef, 5.0, pose0)
+        with SampleSolver(cp.ocp, workers=2) as pool:
+            pool.start()
+            workers = pool._pool._pool
+            assert len(workers) == 2 and all(w.is_alive() for w in workers)
+            best_par, par = cp.ocp.solve_branches(th0, r_ef, 5.0, pose0,
+                                                  solve_many=pool.solve_many)
+    finally:
+        cp.close()
+    assert len(seq) >= 2 and len(par) == len(seq)
+    for a, b in zip(seq, par, strict=True):
+        assert (a.branch, a.status, a.iterations) == (b.branch, b.status, b.iterations)
+        assert a.cost == b.cost and np.array_equal(a.w, b.w)
+    assert best_seq.branch == best_par.branch and np.array_equal(best_seq.theta, best_par.theta)

@@ -470,11 +470,13 @@ class SpatialCaptureOCP(IpoptOCP):
 
     def solve_branches(self, theta0: np.ndarray, r_ef: np.ndarray, horizon: float,
                        base_pose0: np.ndarray | None = None, dtheta0: np.ndarray | None = None,
-                       **kw: Any) -> tuple[OCPResult, list[OCPResult]]:
+                       solve_many: Any = None, **kw: Any) -> tuple[OCPResult, list[OCPResult]]:
         """Cold solves from up to ``max_branches`` IK solutions of the final position (system COM
         fixed, attitude of t0; a redundant arm has a continuum of them: the distinct converged
         solutions from the IK seeds), screened by the cost of their initial guesses; keeps the
-        feasible solution of least cost."""
+        feasible solution of least cost.  ``solve_many`` (``SampleSolver.solve_many``: a list of
+        ``solve`` keyword sets -> their results) solves the branches that pass the screen side by
+        side; the results are those of the one-after-the-other order."""
         t_start = time.perf_counter()
         bad = self._invalid(theta0, r_ef, horizon, base_pose0, dtheta0)
         if bad is not None:
@@ -496,13 +498,26 @@ class SpatialCaptureOCP(IpoptOCP):
         guesses = [self.initial_guess(th0, br.theta, horizon, dth0) for br in branches]
         costs = np.array([self.guess_cost(x, horizon) for x in guesses])
         order = list(np.argsort(costs, kind="stable")[:self.spatial.max_branches])
-        results = []
-        for i in order:
+
+        def call(i: int) -> dict[str, Any]:
+            return dict(theta0=theta0, r_ef=r_ef, horizon=horizon, base_pose0=base_pose0,
+                        dtheta0=dtheta0, guess=guesses[i], theta_f_guess=branches[i].theta,
+                        check_reach=False, **kw)
+
+        results: list[OCPResult] = []
+        # the branches solved whatever the others give (guess within the screen of the cheapest):
+        # side by side when a pool is given; the rest only while none has converged
+        screened = [i for i in order if costs[i] <= self.spatial.branch_screen_ratio
+                    * costs[order[0]]]
+        if solve_many is not None and len(screened) > 1:
+            for i, r in zip(screened, solve_many([call(i) for i in screened]), strict=True):
+                r.branch = int(i)
+                results.append(r)
+        for i in order[len(results):]:
             if any(r.ok for r in results) and \
                     costs[i] > self.spatial.branch_screen_ratio * costs[order[0]]:
                 break
-            r = self.solve(theta0, r_ef, horizon, base_pose0, dtheta0, guess=guesses[i],
-                           theta_f_guess=branches[i].theta, check_reach=False, **kw)
+            r = self.solve(**call(i))
             r.branch = int(i)
             results.append(r)
 

@@ -58,10 +58,16 @@ class CapturePlanner:
         self.ocp = ocp_from_scenario(scenario, self.dyn)  # planar or spatial transcription
         self.samples = int(scenario["planner.samples"])
         self.sampler = str(scenario["planner.sampler"])
-        workers = int(scenario["planner.workers"]) if self.samples > 0 else 1
+        # the worker processes solve the samples and, for a free-floating base, a cold solve's IK
+        # branches side by side
+        self._parallel_branches = not self.dyn.model.planar
+        workers = int(scenario["planner.workers"]) \
+            if self.samples > 0 or self._parallel_branches else 1
         self.solver = SampleSolver(self.ocp, workers)
         self._previous: OCPResult | None = None
         self.ocp.build_solvers()  # now, not in the first replan
+        if self._parallel_branches:
+            self.solver.start()  # the worker processes now, not in the first cold solve
         self.setup_time = time.perf_counter() - t_setup  # [s] one-time construction
 
     def close(self) -> None:
@@ -83,6 +89,8 @@ class CapturePlanner:
                 # From a moving arm (a replan during the approach) the previous plan is the right
                 # guess; cold starts from rest on every IK branch only cost time.
                 return warm
+        if self._parallel_branches:
+            kw["solve_many"] = self.solver.solve_many
         best, _ = self.ocp.solve_branches(request.theta0, request.grasp_position, request.horizon,
                                           pose0, rates, **kw)
         return best

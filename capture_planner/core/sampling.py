@@ -278,6 +278,10 @@ def _worker_run(task: tuple[SampleProblem, list[tuple[int, np.ndarray]]]) -> lis
     return [solve_sample(ocp, prob, i, p) for i, p in items]
 
 
+def _worker_solve(call: dict[str, Any]) -> OCPResult:
+    return _WORKER["ocp"].solve(**call)
+
+
 class SampleSolver:
     """Solves boundary samples serially or in ``workers`` forked processes (each inheriting the
     built solvers of ``ocp``).  Use as a context manager or call ``close()``."""
@@ -293,6 +297,19 @@ class SampleSolver:
             _WORKER["ocp"] = self.ocp
             self._pool = mp.get_context("fork").Pool(self.workers, initializer=_worker_init)
         return self._pool
+
+    def start(self) -> None:
+        """Fork the worker processes now (with ``workers`` > 1; otherwise on first use)."""
+        self._ensure_pool()
+
+    def solve_many(self, calls: list[dict[str, Any]]) -> list[OCPResult]:
+        """``ocp.solve(**call)`` for every call, in the worker processes when there are several
+        (a cold solve's IK branches side by side), in input order; each solve is the same
+        deterministic computation wherever it runs."""
+        pool = self._ensure_pool() if len(calls) > 1 else None
+        if pool is None:
+            return [self.ocp.solve(**c) for c in calls]
+        return pool.map(_worker_solve, calls, chunksize=1)
 
     def close(self) -> None:
         if self._pool is not None:
