@@ -267,7 +267,8 @@ SCHEMA: tuple[Param, ...] = (
           "end-effector position per axis [m] (Sec. 5.3: 2 cm).", check=_all_non_negative),
     Param("planner.sigma_final", "double_array", [0.02, 0.02], "Std. dev. of the final "
           "end-effector position per axis [m].", check=_all_non_negative),
-    Param("planner.workers", "int", 2, "Worker processes for the sample solves.", check=_positive),
+    Param("planner.workers", "int", 2, "Worker processes for the sample solves and, for a "
+          "free-floating base, a cold solve's IK branches (side by side).", check=_positive),
     Param("planner.replan_tolerance", "double", 0.01, "Replan when the predicted grasp point "
           "moves more than this [m].", check=_positive),
     Param("planner.start_delay", "double", 0.5, "Latency allowance: a plan starts this long after "

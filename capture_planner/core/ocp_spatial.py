@@ -40,7 +40,8 @@ Solving (bench/bench_planner.py --spatial, 7-joint servicer, N = 12):
   iterations, without them 8 of 8 (228 bound multipliers of the nominal are nonzero, most of
   them at joint rate limits, and the active set moves with the boundary).
 * Cold solves screen the IK branches by the cost of their quintic guesses (cheap: inverse
-  dynamics at the knots) and solve the cheapest ``max_branches``.
+  dynamics at the knots) and solve the cheapest ``max_branches``; the planner solves them side
+  by side in its worker processes (``solve_many``: 2.2 -> 1.3 s for two branches).
 * Where the time goes: an IPOPT iteration costs ~23 ms of CPU, of which the exact Lagrangian
   Hessian (1.5 M SX instructions: 67 k per knot for the Kane path constraints) ~9 ms, the
   constraint Jacobian (0.7 M) ~4 ms, MUMPS and IPOPT ~10 ms (inertia corrections: the Hessian
