@@ -489,3 +489,19 @@ def test_live_view_node_alone_listens_on_loopback_and_advertises_the_registry() 
             proc.kill()
             code = None
     assert code == 0
+
+
+def test_a_live_view_that_cannot_listen_stops_the_suite_with_its_typed_cause(tmp_path) -> None:
+    """``--live`` on a port another program listens on: the suite stops before sim time with
+    ``start_failed == "live_view"`` (a typed cause), nothing hangs, and the bag is closed."""
+    port = _free_port()
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", port))
+        busy.listen()
+        t = time.monotonic()
+        result = run_suite(CONFIG, tmp_path / "busy.mcap", domain_id=95, timeout=120.0, quiet=True,
+                           live=True, live_port=port)
+    assert result.start_failed == "live_view", result.error
+    assert result.outcome is None
+    assert time.monotonic() - t < 90.0
+    assert BagReader(result.bag).message_counts.get("/clock", 0) == 0  # sim time never started
