@@ -59,6 +59,8 @@ def test_bag_has_every_message_and_opens_in_rosbags(run: SuiteResult) -> None:
     counts = run.counts
     # Every message the nodes published after the recorder joined is in the bag.  /diagnostics
     # heartbeats start before the recorder has discovered every node, so compare it as >= 1.
+    # (One process: every node's publishers are counted, the simulator's state topics included.)
+    assert {"/joint_states", "/clock", "/planner/trajectory", "/target/state"} <= set(run.published)
     for topic, published in run.published.items():
         if topic == "/diagnostics":
             continue

@@ -322,13 +322,13 @@ def run_suite(config: str | Path | None = None, bag: str | Path | None = None,
         if nodes:
             _drain(nodes[0])
             result.counts = nodes[0].close()  # and the live view's feed: it sees end of file
-        if live_proc is not None:
-            _stop_process(live_proc)
             from capture_planner.nodes.common import published_counts
 
             for n in nodes:  # in-process nodes: what they published, to check the bag against
                 for topic, count in published_counts(n).items():
                     result.published[topic] = result.published.get(topic, 0) + count
+        if live_proc is not None:
+            _stop_process(live_proc)
         spinner.stop()
         for n in nodes:
             n.destroy_node()
