@@ -42,7 +42,10 @@ def main(argv: list[str] | None = None) -> int:
 
     # ``kill -USR1 <pid>`` prints every thread's stack to stderr: a plan that seems to hang can
     # be diagnosed in the field without a debugger
-    faulthandler.register(signal.SIGUSR1, all_threads=True)
+    try:
+        faulthandler.register(signal.SIGUSR1, file=sys.__stderr__, all_threads=True)
+    except (AttributeError, OSError, ValueError):  # no real stderr (embedded): no stack dumps
+        pass
     args = _parser().parse_args(argv)
     try:
         scenario = load_scenario(args.config)
