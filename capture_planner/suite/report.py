@@ -55,6 +55,16 @@ class RunData:
     counts: dict[str, int] = field(default_factory=dict)
 
 
+def _legend(ax: Any, fontsize: int | None = 8) -> None:
+    """A legend for the labelled curves; a note instead when the axes have none (a bag cut
+    short before the window of the figure)."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=fontsize)
+    else:
+        ax.text(0.5, 0.5, "no data in this window", transform=ax.transAxes, ha="center",
+                va="center", color="0.4")
+
+
 def _stamp(msg: Any) -> float:
     return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
 
@@ -177,7 +187,7 @@ def save_spatial_figures(run: RunData, t0: float, finish: Any) -> None:
         ax.set(xlabel=f"{a} [m]", ylabel=f"{b} [m]")
         ax.axis("equal")
         ax.grid(True)
-    axes[0].legend(fontsize=8)
+    _legend(axes[0])
     finish(fig, "spatial_tip_projections.png", "End-effector path (three projections)")
 
     fig, ax = plt.subplots(figsize=(7, 4))
@@ -188,7 +198,7 @@ def save_spatial_figures(run: RunData, t0: float, finish: Any) -> None:
             ax.plot(run.base_t - t0, rpy[:, k], label=name)
     ax.set(xlabel="t - t0 [s]", ylabel="base attitude change [rad]")
     ax.grid(True)
-    ax.legend(fontsize=8)
+    _legend(ax)
     finish(fig, "spatial_base_attitude.png", "Attitude change of the base (3-D)")
 
     fig, ax = plt.subplots(figsize=(7, 4))
@@ -197,7 +207,7 @@ def save_spatial_figures(run: RunData, t0: float, finish: Any) -> None:
             ax.plot(run.wrench_t - t0, run.wrench_torque[:, k], label=f"tau_br,{name}")
     ax.set(xlabel="t - t0 [s]", ylabel="reaction torque [N m]")
     ax.grid(True)
-    ax.legend(fontsize=8)
+    _legend(ax)
     finish(fig, "spatial_reaction_torque.png", "Reaction torque at the base COM (Eq. 13, 3-D)")
 
 
@@ -245,7 +255,7 @@ def save_figures(run: RunData, out_dir: Path, effort_limits: list[float] | None 
                     label=f"{name} (plan x*)")
     ax.set(xlabel="t - t0 [s]", ylabel="joint angle [rad]")
     ax.grid(True)
-    ax.legend(fontsize=8)
+    _legend(ax)
     finish(fig, "fig5_joints.png", "Fig. 5: joint trajectories")
 
     fig, ax = plt.subplots(figsize=(7, 4))
@@ -259,7 +269,7 @@ def save_figures(run: RunData, out_dir: Path, effort_limits: list[float] | None 
         ax.axhline(-lim, color="k", lw=0.8, ls=":")
     ax.set(xlabel="t - t0 [s]", ylabel="joint torque [N m]")
     ax.grid(True)
-    ax.legend(fontsize=8)
+    _legend(ax)
     finish(fig, "fig6_torques.png", "Fig. 6: joint control torques with limits")
 
     fig, ax = plt.subplots(figsize=(7, 4))
@@ -274,7 +284,7 @@ def save_figures(run: RunData, out_dir: Path, effort_limits: list[float] | None 
         ax.plot(run.base_t - t0, run.base_xy[:, 1] - run.base_xy[0, 1], label="y")
     ax.set(xlabel="t - t0 [s]", ylabel="base displacement [m]")
     ax.grid(True)
-    ax.legend()
+    _legend(ax, fontsize=None)
     finish(fig, "fig8_base_translation.png", "Fig. 8: linear motion of the base spacecraft")
 
     fig, ax = plt.subplots(figsize=(6, 5))
@@ -289,7 +299,7 @@ def save_figures(run: RunData, out_dir: Path, effort_limits: list[float] | None 
     ax.set(xlabel="x [m]", ylabel="y [m]")
     ax.axis("equal")
     ax.grid(True)
-    ax.legend(fontsize=8)
+    _legend(ax)
     finish(fig, "fig9_tip_xy.png", "Fig. 9: XY path of the end-effector")
 
     fig, ax = plt.subplots(figsize=(7, 4))
