@@ -44,3 +44,14 @@ def test_planar_run_has_no_spatial_figures(tmp_path):
     assert not is_spatial(run)
     names = {p.name for p in save_figures(run, tmp_path, [3.0])}
     assert not any(n.startswith("spatial_") for n in names)
+
+
+def test_figures_of_a_run_without_data_say_so_without_warnings(tmp_path) -> None:
+    """A bag cut short before the approach (nothing in the figures' window): every figure is
+    written, with a note on the axes, and matplotlib raises no warning (an empty legend)."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        paths = save_figures(RunData(), tmp_path)
+    assert paths and all(p.exists() and p.stat().st_size > 0 for p in paths)
