@@ -247,7 +247,6 @@ class ArmKinematics:
             keep = ~done & ~good[owner]
             owner, th = owner[keep], th_new.reshape(self.n, size)[:, :m][:, keep]
 
-
     def nearest_fixed_base(self, target: np.ndarray, base_pose: np.ndarray,
                            reference: np.ndarray) -> IKSolution | None:
         """The IK branch nearest ``reference``, trying the reference as seed first (fast path)."""

@@ -509,14 +509,13 @@ class SpatialCaptureOCP(IpoptOCP):
         # the branches solved whatever the others give (guess within the screen of the cheapest):
         # side by side when a pool is given; the rest only while none has converged
         screened = [i for i in order if costs[i] <= self.spatial.branch_screen_ratio
-                    * costs[order[0]]]
+                    * costs[order[0]]]  # a prefix of ``order`` (sorted by cost)
         if solve_many is not None and len(screened) > 1:
             for i, r in zip(screened, solve_many([call(i) for i in screened]), strict=True):
                 r.branch = int(i)
                 results.append(r)
         for i in order[len(results):]:
-            if any(r.ok for r in results) and \
-                    costs[i] > self.spatial.branch_screen_ratio * costs[order[0]]:
+            if any(r.ok for r in results) and i not in screened:
                 break
             r = self.solve(**call(i))
             r.branch = int(i)

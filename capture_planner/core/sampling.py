@@ -299,7 +299,7 @@ class SampleSolver:
         return self._pool
 
     def start(self) -> None:
-        """Fork the worker processes now (with ``workers`` > 1; otherwise on first use)."""
+        """Fork the worker processes now instead of at the first use (nothing with one worker)."""
         self._ensure_pool()
 
     def solve_many(self, calls: list[dict[str, Any]]) -> list[OCPResult]:

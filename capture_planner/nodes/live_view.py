@@ -155,8 +155,6 @@ class LiveView(Node):
         self.live = LiveServer(host, port, scenario, names,
                                warn=lambda text: self.get_logger().warning(
                                    text, throttle_duration_sec=5.0))
-        self.channels, self.logged, self.latched = (self.live.channels, self.live.logged,
-                                                    self.live.latched)
         for name, key in names.items():
             spec = TOPICS[key]
             self.create_subscription(spec.msg_type, name, self._make_callback(name),
@@ -166,7 +164,7 @@ class LiveView(Node):
                                      event_callbacks=SubscriptionEventCallbacks(
                                          use_default_callbacks=False))
         self.host, self.port = self.live.host, self.live.port
-        self.get_logger().info(f"live view: ws://{self.host}:{self.port} ({len(self.channels)} "
+        self.get_logger().info(f"live view: ws://{self.host}:{self.port} ({len(self.live.channels)} "
                                "topics, Foxglove: Open connection)")
 
     def _make_callback(self, topic: str) -> Any:

@@ -410,10 +410,7 @@ class Recorder(LifecycleNode):
                     except Exception as exc:
                         self.error = f"{type(exc).__name__}: {exc}"
             if self._feed is not None:  # the live view sees the end of the run
-                try:
-                    self._feed.flush()
-                except Exception:
-                    pass
+                self._feed_flush()
                 self._feed.close()
             for topic, typ in self.topic_types.items():
                 if not self._bag.has_topic(topic):
