@@ -71,9 +71,8 @@ def spatial(config: str, repeat: int, warm_solves: int, mh: bool) -> int:
     build = time.perf_counter() - t
     print(f"spatial {s.name}: {d.n} joints, N = {ocp.N}, tol {ocp.settings.tolerance:g}, "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
-    der = ocp._derivatives()
-    print("   SX instructions: " + ", ".join(f"{k} {f.n_instructions()}" for k, f in der.items())
-          + f"; path constraints per knot {ocp.f_path.n_instructions()}")
+    print(f"   derivatives: {ocp.derivatives}; path constraints per knot "
+          f"{ocp.f_path.n_instructions()} SX instructions")
     line("construction (both solvers)", build, GOAL_SPATIAL_BUILD_S, math.nan)
     theta0 = np.asarray(s["initial.joint_positions"], float)
     pose0 = np.asarray(s["initial.base_pose"], float)

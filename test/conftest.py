@@ -40,6 +40,12 @@ from rclpy.signals import SignalHandlerOptions
 
 from capture_planner.dds_profile import configure_dds_environment
 
+# Compiled OCP derivatives: one cache folder for the test session and every process it starts
+# (kept between local runs; a clean clone compiles each arm once, ~40 s for the servicer's).
+os.environ.setdefault("CAPTURE_PLANNER_CACHE",
+                      os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                                   ".cache", "compiled"))
+
 # ... and on loopback only: the shipped Fast DDS profile (UDPv4 on 127.0.0.1 + shared memory), set
 # before the first context of the test process creates a DDS participant.
 configure_dds_environment()
@@ -205,3 +211,17 @@ def ros_executor(ros_context: Context) -> Iterator[SpinningExecutor]:
     ex = spinning_executor(ros_context)
     yield ex
     ex.close(ignore_errors=True)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compiled_derivatives() -> None:
+    """The servicer's compiled derivatives built before the first test, so that no test with a
+    deadline (a suite's first plan) pays the one-time compile (~40 s on a clean clone)."""
+    from capture_planner.core.config import load_scenario
+    from capture_planner.core.dynamics import dynamics_from_scenario
+    from capture_planner.core.ocp import ocp_from_scenario
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    for name in ("servicer_7dof.yaml", "paper_table1_free_base.yaml"):
+        s = load_scenario(os.path.join(root, "config", name))
+        ocp_from_scenario(s, dynamics_from_scenario(s))._derivatives()

@@ -328,6 +328,13 @@ SCHEMA: tuple[Param, ...] = (
     Param("planner.branch_screen_ratio", "double", 10.0, "A cold spatial solve skips an IK branch "
           "whose initial guess costs more than this times the cheapest branch's guess once a "
           "branch has converged.", check=_positive),
+    Param("planner.derivatives", "string", "compiled", "Where the spatial OCP's derivatives run: "
+          "'compiled' (C from the system's C compiler, once per arm, kept in "
+          "planner.compile_cache; the SX virtual machine when no compiler works) or 'sx' (CasADi's "
+          "virtual machine).", check=_one_of("compiled", "sx")),
+    Param("planner.compile_cache", "string", "", "Folder of the compiled derivative libraries "
+          "('': $CAPTURE_PLANNER_CACHE, else the user's cache folder, "
+          "~/.cache/capture_planner)."),
     Param("planner.via_starts", "int", 2, "Globalisation of the nominal solve: extra cold starts "
           "through mid-horizon via points (+-planner.via_amplitude on one joint after the other) "
           "towards the best IK branch; the least J is kept (0: off).", check=_non_negative),

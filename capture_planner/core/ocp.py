@@ -623,5 +623,7 @@ def ocp_from_scenario(scenario: Scenario, dynamics: FreeFloatingDynamics) -> Any
     spatial = SpatialSettings(terminal=str(scenario["planner.terminal"]),
                               approach_cone=float(scenario["planner.approach_cone"]),
                               max_branches=int(scenario["planner.max_branches"]),
-                              branch_screen_ratio=float(scenario["planner.branch_screen_ratio"]))
+                              branch_screen_ratio=float(scenario["planner.branch_screen_ratio"]),
+                              derivatives=str(scenario["planner.derivatives"]),
+                              compile_cache=str(scenario["planner.compile_cache"]))
     return SpatialCaptureOCP(dynamics, replace(settings, warm_max_iterations=80), spatial=spatial)

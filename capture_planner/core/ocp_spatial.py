@@ -61,6 +61,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from .compiled import CompileError, DerivativesInfo, compile_functions
 from .dynamics import FreeFloatingDynamics
 from .kinematics import ArmKinematics
 from .layout import Layout
@@ -127,6 +128,8 @@ class SpatialSettings:
     # measured on the 7-joint servicer (2 cm / 0.01 rad perturbations, N = 12): primal-dual warm
     # starts converged in 3 of 8 within 80 iterations, primal-only warm starts 8 of 8 (median 34)
     warm_start_duals: bool = False
+    derivatives: str = "compiled"  # IPOPT's derivatives: "compiled" (C, cached) or "sx"
+    compile_cache: str = ""  # folder of the compiled libraries ("": the user's cache folder)
 
 
 class SpatialCaptureOCP(IpoptOCP):
@@ -165,6 +168,7 @@ class SpatialCaptureOCP(IpoptOCP):
         self._deriv: dict[str, ca.Function] | None = None
         self._fast: dict[int, Any] = {}
         self._inverse_k: ca.Function | None = None
+        self.derivatives = DerivativesInfo("sx")  # where IPOPT's derivatives run
 
     # ------------------------------------------------------------------ model at R0 = I
     def _build_model(self) -> None:
@@ -288,6 +292,8 @@ class SpatialCaptureOCP(IpoptOCP):
                 self.spatial.tool_axis)
             ineq.append(ca.dot(tool, p["axis"]) - math.cos(self.spatial.approach_cone))
         G = ca.vertcat(*eq, *ineq)
+        # the rows after the path constraints (eq[0]: Q_r - [0; tau], eq[1]: L_b, knot major)
+        self._g_rest = ca.vertcat(*eq[2:], *ineq)
         self.n_eq = int(sum(e.shape[0] for e in eq))
         self.ng = G.shape[0]
         # cost: Simpson's rule of |I0 dw + w x I0 w|^2 (tau_r about the base COM, base axes)
@@ -309,6 +315,70 @@ class SpatialCaptureOCP(IpoptOCP):
         self.ubg = np.r_[np.zeros(self.n_eq), np.full(self.ng - self.n_eq, np.inf)]
 
     cse_derivatives = False
+
+    # ------------------------------------------------------------------ compiled derivatives
+    def _derivatives(self) -> dict[str, ca.Function]:
+        """IPOPT's derivative functions: compiled to C (``derivatives`` = "compiled") or
+        CasADi's own in the SX virtual machine ("sx", or when no C compiler works: the reason is
+        kept in ``derivatives``)."""
+        if self._deriv is None and self.spatial.derivatives == "compiled":
+            try:
+                self._deriv = self._compiled_derivatives()
+            except CompileError as exc:
+                self.derivatives = DerivativesInfo("sx", reason=str(exc))
+        return super()._derivatives()
+
+    def _compiled_derivatives(self) -> dict[str, ca.Function]:
+        """The Lagrangian Hessian and the constraint Jacobian with the path constraints' blocks
+        from compiled per-knot functions, the other rows and the cost by CasADi's AD in the SX
+        virtual machine.  The path constraints' exact Hessian is 96 % of the instructions; one
+        knot's sigma, theta, dtheta, w, dw, ddtheta, tau only enter that knot's rows, so their
+        blocks lie on the diagonal of the knot-major decision vector.  The per-knot functions
+        depend on the arm alone (not on N, the boundaries or the terminal mode), so one compiled
+        library serves every OCP of the arm (``compiled.compile_functions``, cached).  Same values
+        as CasADi's own functions (a test), in a fifth of the time."""
+        n, K, nz = self.n, self.K, self.nz
+        x, p, f = self.nlp["x"], self.nlp["p"], self.nlp["f"]
+        g_rest = self._g_rest
+        n_path, n_mom = (3 + n) * K, 3 * K
+        # one knot: rows Q_r - [0; tau] (3 + n) and L_b (3)
+        z = ca.SX.sym("z", nz)
+        zk = self.knot.split(z)
+        lam = ca.SX.sym("lam", 6 + n)
+        gk = self.f_path(zk["theta"], zk["w"], zk["dtheta"], zk["dw"], zk["ddtheta"]) \
+            - ca.vertcat(ca.SX.zeros(3), zk["tau"], ca.SX.zeros(3))
+        knot_funcs = [ca.Function("path_jacobian_knot", [z], [ca.jacobian(gk, z)]),
+                      ca.Function("path_hessian_knot", [z, lam],
+                                  [ca.triu(ca.hessian(ca.dot(lam, gk), z)[0])])]
+        (jac_knot, hess_knot), cached, seconds = compile_functions(
+            f"capture_path_{n}j", knot_funcs, self.spatial.compile_cache)
+        lam_f, lam_rest = ca.SX.sym("lam_f"), ca.SX.sym("lam_rest", g_rest.shape[0])
+        hess_rest = ca.Function("hessian_rest", [x, p, lam_f, lam_rest], [ca.triu(ca.hessian(
+            lam_f * f + ca.dot(lam_rest, g_rest), x)[0])])
+        jac_rest = ca.Function("jacobian_rest", [x, p], [ca.jacobian(g_rest, x)])
+        g_all = ca.Function("constraints", [x, p], [self.nlp["g"]])
+        # the NLP's functions over them (MX: the per-knot calls mapped, blocks on the diagonal)
+        X, P = ca.MX.sym("x", x.shape[0]), ca.MX.sym("p", p.shape[0])
+        LF, LG = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", self.ng)
+        Zm = ca.reshape(X, nz, K)
+        lam_knots = ca.vertcat(ca.reshape(LG[:n_path], 3 + n, K),
+                               ca.reshape(LG[n_path:n_path + n_mom], 3, K))
+        Hk = hess_knot.map(K)(Zm, lam_knots)
+        Jk = jac_knot.map(K)(Zm)
+
+        def blocks(M: ca.MX, rows: slice) -> ca.MX:
+            return ca.diagcat(*[M[rows, k * nz:(k + 1) * nz] for k in range(K)])
+
+        H = hess_rest(X, P, LF, LG[n_path + n_mom:]) + blocks(Hk, slice(0, nz))
+        Jg = ca.vertcat(blocks(Jk, slice(0, 3 + n)), blocks(Jk, slice(3 + n, 6 + n)),
+                        jac_rest(X, P))
+        self.derivatives = DerivativesInfo("compiled", cached, seconds)
+        return {"hess_lag": ca.Function("nlp_hess_l", [X, P, LF, LG], [H],
+                                        ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"]),
+                "jac_g": ca.Function("nlp_jac_g", [X, P], [g_all(X, P), Jg], ["x", "p"],
+                                     ["g", "jac_g_x"]),
+                "grad_f": ca.Function("nlp_grad_f", [x, p], [f, ca.gradient(f, x)], ["x", "p"],
+                                      ["f", "grad_f_x"])}
 
     # ------------------------------------------------------------------ parameters and guesses
     def parameters(self, theta0: np.ndarray, r_ef: np.ndarray, horizon: float,

@@ -1,0 +1,117 @@
+"""CasADi functions compiled to C with the system's C compiler, cached on disk.
+
+The SX virtual machine interprets one instruction at a time; the same instructions compiled to C
+run 5-10 times faster (the spatial OCP's per-knot Lagrangian Hessian: 0.36 ms per knot in the
+virtual machine, 0.03 ms compiled with -O1).  CasADi writes the C (``CodeGenerator``) and loads
+the library (``external``); this module only runs the compiler and keeps the libraries in a cache
+keyed by the source's hash, because one compile of a 7-joint arm's derivatives takes ~45 s with
+-O1 (the per-knot Hessian is one function of 65 k statements) and must not be paid per process.
+CasADi's own ``jit`` option compiles in a temporary folder on every construction, hence this.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+
+# gcc -O1: 45 s once, then the Hessian of the servicer's path constraints in 0.64 ms for 25
+# knots (-O0: 3 s, 2.5 ms; -O2: 63 s, 0.80 ms; the SX virtual machine: 8.6 ms)
+OPTIMIZATION_FLAG = "-O1"
+CACHE_ENV = "CAPTURE_PLANNER_CACHE"
+
+
+class CompileError(RuntimeError):
+    """No C compiler, or it failed: the caller falls back to the SX virtual machine."""
+
+
+@dataclass(frozen=True)
+class DerivativesInfo:
+    """Where an OCP's derivative functions run: ``kind`` "compiled" or "sx"; for compiled ones
+    whether the library came from the cache and the seconds spent (generating, compiling,
+    loading); ``reason``: why they are not compiled when that was asked for ("" otherwise)."""
+
+    kind: str
+    cached: bool = False
+    seconds: float = 0.0
+    reason: str = ""
+
+    def __str__(self) -> str:
+        if self.kind == "compiled":
+            return f"compiled ({'from the cache' if self.cached else 'compiled now'}, " \
+                   f"{self.seconds:.1f} s)"
+        return f"SX virtual machine ({self.reason})" if self.reason else "SX virtual machine"
+
+
+def cache_dir(configured: str = "") -> Path:
+    """Where compiled libraries are kept: ``configured``, else $CAPTURE_PLANNER_CACHE, else
+    $XDG_CACHE_HOME/capture_planner, else ~/.cache/capture_planner."""
+    if configured:
+        return Path(configured).expanduser()
+    if os.environ.get(CACHE_ENV):
+        return Path(os.environ[CACHE_ENV]).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "capture_planner"
+
+
+def compiler() -> str:
+    """The C compiler: $CC, else cc or gcc on the PATH; CompileError when there is none."""
+    for cand in (os.environ.get("CC", ""), "cc", "gcc"):
+        if cand and shutil.which(cand):
+            return shutil.which(cand) or cand
+    raise CompileError("no C compiler (cc, gcc or $CC) on the PATH")
+
+
+def compile_functions(name: str, functions: list[ca.Function], configured_cache: str = ""
+                      ) -> tuple[list[ca.Function], bool, float]:
+    """``functions`` generated into one C file, compiled to a shared library (cached under the
+    source's SHA-256), loaded with ``ca.external``: (the loaded functions, in order; whether the
+    library came from the cache; seconds spent).  Raises ``CompileError``."""
+    t0 = time.perf_counter()
+    cc = compiler()
+    with tempfile.TemporaryDirectory(prefix="capture_planner_cg_") as tmp:
+        src = Path(tmp) / f"{name}.c"
+        gen = ca.CodeGenerator(src.name, {"with_header": False})
+        for f in functions:
+            gen.add(f)
+        cwd = os.getcwd()
+        try:
+            os.chdir(tmp)  # CodeGenerator writes into the working directory
+            gen.generate()
+        finally:
+            os.chdir(cwd)
+        code = src.read_bytes()
+        key = hashlib.sha256(code + OPTIMIZATION_FLAG.encode() + cc.encode()).hexdigest()[:20]
+        folder = cache_dir(configured_cache)
+        lib = folder / f"{name}_{key}.so"
+        cached = lib.is_file()
+        if not cached:
+            try:
+                folder.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise CompileError(f"cache folder {folder}: {exc}") from exc
+            out = Path(tmp) / lib.name
+            try:
+                proc = subprocess.run([cc, OPTIMIZATION_FLAG, "-fPIC", "-shared", str(src), "-o",
+                                       str(out)], capture_output=True, text=True, timeout=900)
+            except (OSError, subprocess.TimeoutExpired) as exc:
+                raise CompileError(f"{cc} on {name}.c: {exc}") from exc
+            if proc.returncode != 0:
+                raise CompileError(f"{cc} on {name}.c failed ({proc.returncode}): "
+                                   f"{proc.stderr.strip()[-400:]}")
+            # another process may compile the same source: the rename is atomic on one file system
+            part = folder / f".{lib.name}.{os.getpid()}"
+            shutil.copyfile(out, part)
+            os.replace(part, lib)
+    try:
+        loaded = [ca.external(f.name(), str(lib)) for f in functions]
+    except RuntimeError as exc:
+        raise CompileError(f"loading {lib}: {exc}") from exc
+    return loaded, cached, time.perf_counter() - t0
