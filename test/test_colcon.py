@@ -109,7 +109,9 @@ def test_every_node_starts_from_the_install(install: Path, ros_context, wait_for
         probe.destroy_node()
     # SIGINT is a clean stop, not a crash (rclpy's default handler raises KeyboardInterrupt).
     codes = {n: p.returncode for n, p in procs.items()}
-    assert all(c in (0, -signal.SIGINT, 130) for c in codes.values()), codes
+    bad = {n: procs[n].stdout.read().decode()[-3000:] for n, c in codes.items()
+           if c not in (0, -signal.SIGINT, 130)}
+    assert not bad, (codes, bad)
 
 
 @pytest.mark.skipif(sys.prefix == sys.base_prefix, reason="needs the project's virtualenv "

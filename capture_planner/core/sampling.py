@@ -21,7 +21,7 @@ import math
 import multiprocessing as mp
 import signal
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -282,6 +282,23 @@ def _worker_solve(call: dict[str, Any]) -> OCPResult:
     return _WORKER["ocp"].solve(**call)
 
 
+# The main thread waits for the workers' results in slices of this [s]: a Ctrl-C that the kernel
+# delivers to one of the pool's threads sets Python's signal flag but does not wake a main thread
+# blocked on a lock, so without a timeout the KeyboardInterrupt waits for the next result.
+_POLL_S = 0.2
+
+
+def _results(iterator: Any) -> Iterator[Any]:
+    """The items of a pool's ``imap`` iterator, waiting ``_POLL_S`` at a time."""
+    while True:
+        try:
+            yield iterator.next(timeout=_POLL_S)
+        except mp.TimeoutError:
+            continue
+        except StopIteration:
+            return
+
+
 class SampleSolver:
     """Solves boundary samples serially or in ``workers`` forked processes (each inheriting the
     built solvers of ``ocp``).  Use as a context manager or call ``close()``."""
@@ -309,7 +326,12 @@ class SampleSolver:
         pool = self._ensure_pool() if len(calls) > 1 else None
         if pool is None:
             return [self.ocp.solve(**c) for c in calls]
-        return pool.map(_worker_solve, calls, chunksize=1)
+        pending = pool.map_async(_worker_solve, calls, chunksize=1)
+        while True:
+            try:
+                return pending.get(timeout=_POLL_S)
+            except mp.TimeoutError:
+                continue
 
     def close(self) -> None:
         if self._pool is not None:
@@ -333,12 +355,13 @@ class SampleSolver:
         items = list(enumerate(uniq))
         done: dict[int, SampleSolution] = {}
         bar = None
-        if progress:
-            from tqdm import tqdm
-            bar = tqdm(total=len(items), unit="solve", desc="samples", leave=False)
         interrupted = False
         try:
+            # the workers are forked before tqdm starts its monitor thread (no fork with it alive)
             pool = self._ensure_pool() if len(items) > 2 else None
+            if progress:
+                from tqdm import tqdm
+                bar = tqdm(total=len(items), unit="solve", desc="samples", leave=False)
             if pool is None:
                 for i, p in items:
                     r = solve_sample(self.ocp, prob, i, p)
@@ -348,7 +371,7 @@ class SampleSolver:
             else:
                 chunk = max(1, min(16, len(items) // (4 * self.workers)))
                 tasks = [(prob, items[k:k + chunk]) for k in range(0, len(items), chunk)]
-                for batch in pool.imap_unordered(_worker_run, tasks):
+                for batch in _results(pool.imap_unordered(_worker_run, tasks)):
                     for r in batch:
                         done[r.index] = r
                     if bar is not None:
