@@ -178,6 +178,8 @@ class IpoptOCP:
     # warm starts from the previous primal-dual point (bound push 1e-3, mu_init 1e-5); False: the
     # previous primal point only, with the cold barrier options and the warm iteration limit
     warm_start_duals: bool = True
+    ipopt_options: dict[str, Any] = {}  # a transcription's own IPOPT options (both solvers)
+    warm_ipopt_options: dict[str, Any] = {}  # ... and those of the warm-start solver
     _solvers: dict[bool, Any]
     _deriv: dict[str, ca.Function] | None
 
@@ -200,6 +202,9 @@ class IpoptOCP:
             "constr_viol_tol": 1e-6,
             "sb": "yes",
         }
+        ipopt.update(self.ipopt_options)
+        if warm:
+            ipopt.update(self.warm_ipopt_options)
         if warm and self.warm_start_duals:
             ipopt.update({"warm_start_init_point": "yes", "warm_start_bound_push": 1e-3,
                           "warm_start_mult_bound_push": 1e-3, "warm_start_slack_bound_push": 1e-3,
