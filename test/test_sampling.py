@@ -105,6 +105,10 @@ def test_sigma_points_agree_with_mc_on_the_real_ocp(setup):
         diff = np.abs(est.expected.theta - mc.expected.theta)
         assert np.all(diff <= 4 * se + 1e-5), est.samples.sampler
     assert len(sig.solutions) == 9
+    # the centre point is the nominal's boundary: its solution is the nominal, not a re-solve
+    assert np.array_equal(sig.samples.points[0], dist.mean)
+    assert np.array_equal(sig.solutions[0].theta, nominal.theta)
+    assert not any(np.array_equal(x.theta, nominal.theta) for x in sig.solutions[1:])
     # the expected trajectory ends near (not exactly at) the nominal grasp point: e_f small
     assert np.linalg.norm(sig.evaluation.end_effector[-1] - r_ef) < 0.01
     # x*(t0) is the mean of the IK of the sampled initial tips

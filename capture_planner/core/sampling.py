@@ -228,6 +228,9 @@ class SampleProblem:
     nominal: OCPResult
     theta_dot0: np.ndarray | None = None  # measured joint rates at t0 [rad/s] (None: zero)
     solve_kw: dict[str, Any] = field(default_factory=dict)  # free root: grasp velocity, axis
+    # the boundary point [r_e0, r_ef] the nominal solves (the distribution's mean): a sample at
+    # exactly this point is the nominal's problem, and the nominal is its solution (None: unknown)
+    nominal_point: np.ndarray | None = None
 
 
 def solve_sample(ocp: CaptureOCP, prob: SampleProblem, index: int, point: np.ndarray
@@ -235,6 +238,11 @@ def solve_sample(ocp: CaptureOCP, prob: SampleProblem, index: int, point: np.nda
     """IK of the sampled r^_e0 at the base pose at t0 (branch nearest the nominal), then the OCP
     warm started from the nominal solution."""
     t0 = time.perf_counter()
+    if prob.nominal_point is not None and np.array_equal(point, prob.nominal_point) \
+            and prob.nominal.ok:
+        # the sigma set's centre: re-solving from the nominal costs as many iterations as any
+        # other point (34 on the servicer: the barrier restarts) for the same problem
+        return _sample_from(index, prob.nominal, t0)
     dim = ocp.kin.dim
     r0, rf = point[:dim], point[dim:]
     ik = ocp.kin.nearest_fixed_base(r0, prob.base_pose0, prob.theta_ref)
@@ -256,6 +264,11 @@ def solve_sample(ocp: CaptureOCP, prob: SampleProblem, index: int, point: np.nda
     if not res.ok:
         return SampleSolution(index, res.status, res.reason, math.inf, np.zeros(0), empty, empty,
                               empty, res.iterations, time.perf_counter() - t0)
+    return _sample_from(index, res, t0)
+
+
+def _sample_from(index: int, res: OCPResult, t0: float) -> SampleSolution:
+    """The sample solution of a converged OCP result (``t0``: when the sample's solve began)."""
     att = res.base_pose[:, 2] if res.nbq == 3 else res.base_pose[:, 3:7]
     return SampleSolution(index, "ok", "", res.cost, att.copy(), res.theta.copy(),
                           res.theta_dot.copy(), res.theta_ddot.copy(), res.iterations,
@@ -594,12 +607,14 @@ def stochastic_plan(ocp: CaptureOCP, nominal: OCPResult, dist: BoundaryDistribut
                     theta_dot0: np.ndarray | None = None, solve_kw: dict | None = None,
                     **sampler_kw: Any) -> StochasticResult:
     """Eq. 18-20: draw boundary samples, solve one OCP per sample, return x* and tau*, r_e*.
-    ``theta_dot0``: joint rates at t0 [rad/s] shared by every sample (None: zero)."""
+    ``nominal`` is the solution at the distribution's mean (``theta_ref``, ``dist.mean``); a
+    sample at the mean is given it.  ``theta_dot0``: joint rates at t0 [rad/s] shared by every
+    sample (None: zero)."""
     t0 = time.perf_counter()
     samples = draw(sampler, dist, n, seed, **sampler_kw)
     prob = SampleProblem(np.asarray(theta_ref, float), np.asarray(base_pose0, float), horizon,
                          nominal, None if theta_dot0 is None else np.asarray(theta_dot0, float),
-                         dict(solve_kw or {}))
+                         dict(solve_kw or {}), nominal_point=np.asarray(dist.mean, float))
     own = solver is None
     solver = solver or SampleSolver(ocp, workers)
     try:
