@@ -381,3 +381,41 @@ def test_suite_names_the_node_whose_configure_fails_in_processes_mode(tmp_path: 
     assert result.start_failed in READY_NODES, result.error
     assert not result.captured and result.outcome is None
     assert result.wall_time < 45.0, result.wall_time
+
+
+def test_shutdown_while_configuring_itself_is_a_clean_stop(ros_domain_id: int, monkeypatch) -> None:
+    """Ctrl-C during a node's own configure, in a process that ignores SIGINT (started by a
+    shell in the background: rclpy's handler only shuts the context down): the configure
+    transition's event cannot be published any more; the node stops without an error."""
+    import rclpy
+
+    from capture_planner.nodes import common
+    from capture_planner.nodes.common import ManagedNode, spin_node
+
+    # spin_node marks the process as one that exits on a configuration error: restored after
+    monkeypatch.setattr(common, "_PROCESS_EXITS_ON_CONFIG_ERROR", False)
+
+    class ShutDownWhileConfiguring(ManagedNode):
+        def __init__(self) -> None:
+            super().__init__("shutdown_probe", "probe")
+            self.configured = False
+            self.autostart_if_wanted()
+
+        def configure_node(self) -> bool:
+            self.configured = True
+            self.context.shutdown()  # what the signal handler does meanwhile
+            return True
+
+    made: list[ShutDownWhileConfiguring] = []
+
+    def make() -> ShutDownWhileConfiguring:
+        made.append(ShutDownWhileConfiguring())
+        return made[-1]
+
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(ros_domain_id))
+    try:
+        spin_node(make, ["shutdown_probe"])  # returns: no RCLError out of the transition
+    finally:
+        if rclpy.ok():
+            rclpy.shutdown()
+    assert made and made[0].configured

@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -276,9 +277,18 @@ class ManagedNode(LifecycleNode):
         return self._state_machine.current_state[1]
 
     def autostart_if_wanted(self) -> None:
-        """Configure and activate now when ``autostart`` is set (a node started alone)."""
-        if self.autostart and self.trigger_configure() == TransitionCallbackReturn.SUCCESS:
-            self.trigger_activate()
+        """Configure and activate now when ``autostart`` is set (a node started alone).  A
+        shutdown while configuring (Ctrl-C or SIGTERM during a long build, when SIGINT does not
+        raise KeyboardInterrupt: a process started with SIGINT ignored) ends the transitions
+        quietly: their events can no longer be published, and ``spin_node`` stops."""
+        if not self.autostart:
+            return
+        try:
+            if self.trigger_configure() == TransitionCallbackReturn.SUCCESS:
+                self.trigger_activate()
+        except RCLError:
+            if self.context.ok():
+                raise
 
     # -- transitions ---------------------------------------------------------------------------------
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -447,6 +457,8 @@ def spin_node(make_node: Callable[[], Node], args: list[str] | None = None) -> N
             _config_exit(f"bad parameters: {exc}")
         if getattr(node, "config_error", None) and getattr(node, "autostart", True):
             _config_exit(f"bad parameters: {node.config_error}")
+        if not node.context.ok():  # shut down (Ctrl-C, SIGTERM) while it configured itself
+            return
         executor = MultiThreadedExecutor(num_threads=2)
         executor.add_node(node)
         executor.spin()
