@@ -10,6 +10,7 @@
 
 Helpers for tests that build their own harness (import them: ``from conftest import ...``):
 
+* ``default_sigint``: ``preexec_fn`` for a child process a test stops with SIGINT.
 * ``domain_ids(start, stop)``: a cycle of domain ids for one test file (keep it clear of 100-140).
 * ``ros_context_on(domain_id)``: a context manager yielding an initialised Context on that domain.
 * ``harness_on(make, domains)``: the body of a harness fixture (context, ``make(ctx)``, ``close()``).
@@ -56,6 +57,15 @@ class _Closable(Protocol):
 
 
 H = TypeVar("H", bound=_Closable)
+
+
+def default_sigint() -> None:
+    """``preexec_fn`` of a child that a test stops with SIGINT: SIGINT at its default, as from a
+    terminal, even when the test run itself ignores it (a shell's background job does: Python
+    then installs no KeyboardInterrupt handler in its children)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def domain_ids(start: int, stop: int) -> Iterator[int]:

@@ -11,6 +11,8 @@ import sys
 import time
 from pathlib import Path
 
+from conftest import default_sigint
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -39,7 +41,8 @@ def test_ctrl_c_during_sampling(tmp_path: Path) -> None:
            str(REPO / "config" / "paper_cube_base.yaml"), "--samples", "20000", "--sampler", "mh",
            "--workers", "2", "--output", str(plan)]
     proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+                            text=True, env=dict(os.environ, PYTHONUNBUFFERED="1"),
+                            preexec_fn=default_sigint)
     try:
         # Wait until the sample workers run (the process tree grows), then press Ctrl-C.
         deadline = time.monotonic() + 120

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import default_sigint
 
 REPO = Path(__file__).resolve().parents[1]
 NODES = ("target_estimator", "capture_time", "planner", "dynamics_sim", "recorder")
@@ -85,7 +86,8 @@ def test_every_node_starts_from_the_install(install: Path, ros_context, wait_for
             if exe == "dynamics_sim":
                 args += ["-p", "autostart:=false"]
             procs[exe] = subprocess.Popen(args, env=env, cwd=install.parent,
-                                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+                                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                          preexec_fn=default_sigint)
 
         def names() -> set[str]:
             return set(probe.get_node_names())
