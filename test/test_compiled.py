@@ -51,6 +51,12 @@ def test_compiled_derivatives_equal_casadis_own(config, terminal, cone):
         pairs = [(mine["hess_lag"](x, p, 0.7, lam), ref["hess_lag"](x, p, 0.7, lam))]
         pairs += list(zip(mine["jac_g"](x, p), ref["jac_g"](x, p), strict=True))
         pairs += list(zip(mine["grad_f"](x, p), ref["grad_f"](x, p), strict=True))
+        # the NLP IPOPT evaluates: the same cost and constraints
+        for key in ("f", "g"):
+            solver_nlp = ca.Function("solver_nlp", [ocp._solver_nlp["x"], ocp._solver_nlp["p"]],
+                                     [ocp._solver_nlp[key]])
+            own = ca.Function("own", [ocp.nlp["x"], ocp.nlp["p"]], [ocp.nlp[key]])
+            pairs.append((solver_nlp(x, p), own(x, p)))
         for a, b in pairs:
             a, b = ca.DM(a), ca.DM(b)
             assert a.sparsity() == b.sparsity()

@@ -178,6 +178,9 @@ class IpoptOCP:
     # warm starts from the previous primal-dual point (bound push 1e-3, mu_init 1e-5); False: the
     # previous primal point only, with the cold barrier options and the warm iteration limit
     warm_start_duals: bool = True
+    # the NLP IPOPT evaluates (cost and constraints), when it is not ``nlp`` (the same functions
+    # over compiled parts); set by ``_derivatives``
+    _solver_nlp: dict[str, Any] | None = None
     ipopt_options: dict[str, Any] = {}  # a transcription's own IPOPT options (both solvers)
     warm_ipopt_options: dict[str, Any] = {}  # ... and those of the warm-start solver
     _solvers: dict[bool, Any]
@@ -216,7 +219,7 @@ class IpoptOCP:
                           "mehrotra_algorithm": "yes", "mu_strategy": "adaptive"})
         opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False, "record_time": True,
                 **self._derivatives()}
-        solver = ca.nlpsol("capture_ocp", "ipopt", self.nlp, opts)
+        solver = ca.nlpsol("capture_ocp", "ipopt", self._solver_nlp or self.nlp, opts)
         self._solvers[warm] = solver
         return solver
 

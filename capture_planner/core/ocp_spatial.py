@@ -336,9 +336,10 @@ class SpatialCaptureOCP(IpoptOCP):
         return super()._derivatives()
 
     def _compiled_derivatives(self) -> dict[str, ca.Function]:
-        """The Lagrangian Hessian and the constraint Jacobian with the path constraints' blocks
-        from compiled per-knot functions, the other rows and the cost by CasADi's AD in the SX
-        virtual machine.  The path constraints' exact Hessian is 96 % of the instructions; one
+        """The constraints, their Jacobian and the Lagrangian Hessian with the path constraints'
+        rows and blocks from compiled per-knot functions, the other rows and the cost by CasADi's
+        AD in the SX virtual machine (IPOPT evaluates ``_solver_nlp``, the same NLP over the
+        compiled functions).  The path constraints' exact Hessian is 96 % of the instructions; one
         knot's sigma, theta, dtheta, w, dw, ddtheta, tau only enter that knot's rows, so their
         blocks lie on the diagonal of the knot-major decision vector.  The per-knot functions
         depend on the arm alone (not on N, the boundaries or the terminal mode), so one compiled
@@ -354,35 +355,48 @@ class SpatialCaptureOCP(IpoptOCP):
         lam = ca.SX.sym("lam", 6 + n)
         gk = self.f_path(zk["theta"], zk["w"], zk["dtheta"], zk["dw"], zk["ddtheta"]) \
             - ca.vertcat(ca.SX.zeros(3), zk["tau"], ca.SX.zeros(3))
-        knot_funcs = [ca.Function("path_jacobian_knot", [z], [ca.jacobian(gk, z)]),
+        rows_q, rows_l = slice(0, 3 + n), slice(3 + n, 6 + n)
+        g_of_knot = ca.Function("path_constraints_knot", [z], [gk])
+        adjoint = g_of_knot.reverse(1)  # for CasADi's gradient of the Lagrangian (IPOPT's init)
+        knot_funcs = [g_of_knot,
+                      ca.Function("adj1_path_constraints_knot", adjoint.sx_in(),
+                                  adjoint.call(adjoint.sx_in()), adjoint.name_in(),
+                                  adjoint.name_out()),
+                      ca.Function("path_jacobian_knot", [z], [ca.jacobian(gk[rows_q], z),
+                                                              ca.jacobian(gk[rows_l], z)]),
                       ca.Function("path_hessian_knot", [z, lam],
                                   [ca.triu(ca.hessian(ca.dot(lam, gk), z)[0])])]
-        (jac_knot, hess_knot), cached, seconds = compile_functions(
+        (g_knot, _, jac_knot, hess_knot), cached, seconds = compile_functions(
             f"capture_path_{n}j", knot_funcs, self.spatial.compile_cache)
         lam_f, lam_rest = ca.SX.sym("lam_f"), ca.SX.sym("lam_rest", g_rest.shape[0])
         hess_rest = ca.Function("hessian_rest", [x, p, lam_f, lam_rest], [ca.triu(ca.hessian(
             lam_f * f + ca.dot(lam_rest, g_rest), x)[0])])
         jac_rest = ca.Function("jacobian_rest", [x, p], [ca.jacobian(g_rest, x)])
-        g_all = ca.Function("constraints", [x, p], [self.nlp["g"]])
-        # the NLP's functions over them (MX: the per-knot calls mapped, blocks on the diagonal)
+        cost = ca.Function("cost", [x, p], [f])
+        others = ca.Function("constraints_rest", [x, p], [g_rest])
+        # the NLP's functions over them (MX: the per-knot calls mapped; the K blocks of a mapped
+        # output, side by side, hold their nonzeros in the order of the block-diagonal matrix)
         X, P = ca.MX.sym("x", x.shape[0]), ca.MX.sym("p", p.shape[0])
         LF, LG = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", self.ng)
         Zm = ca.reshape(X, nz, K)
+
+        def diagonal(M: ca.MX, block: ca.Sparsity) -> ca.MX:
+            return ca.sparsity_cast(M, ca.diagcat(*[block] * K))
+
+        Gk = g_knot.map(K)(Zm)
+        G = ca.vertcat(ca.vec(Gk[rows_q, :]), ca.vec(Gk[rows_l, :]), others(X, P))
         lam_knots = ca.vertcat(ca.reshape(LG[:n_path], 3 + n, K),
                                ca.reshape(LG[n_path:n_path + n_mom], 3, K))
-        Hk = hess_knot.map(K)(Zm, lam_knots)
-        Jk = jac_knot.map(K)(Zm)
-
-        def blocks(M: ca.MX, rows: slice) -> ca.MX:
-            return ca.diagcat(*[M[rows, k * nz:(k + 1) * nz] for k in range(K)])
-
-        H = hess_rest(X, P, LF, LG[n_path + n_mom:]) + blocks(Hk, slice(0, nz))
-        Jg = ca.vertcat(blocks(Jk, slice(0, 3 + n)), blocks(Jk, slice(3 + n, 6 + n)),
-                        jac_rest(X, P))
+        H = hess_rest(X, P, LF, LG[n_path + n_mom:]) + diagonal(
+            hess_knot.map(K)(Zm, lam_knots), hess_knot.sparsity_out(0))
+        Jq, Jl = jac_knot.map(K)(Zm)
+        Jg = ca.vertcat(diagonal(Jq, jac_knot.sparsity_out(0)),
+                        diagonal(Jl, jac_knot.sparsity_out(1)), jac_rest(X, P))
+        self._solver_nlp = {"x": X, "p": P, "f": cost(X, P), "g": G}
         self.derivatives = DerivativesInfo("compiled", cached, seconds)
         return {"hess_lag": ca.Function("nlp_hess_l", [X, P, LF, LG], [H],
                                         ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"]),
-                "jac_g": ca.Function("nlp_jac_g", [X, P], [g_all(X, P), Jg], ["x", "p"],
+                "jac_g": ca.Function("nlp_jac_g", [X, P], [G, Jg], ["x", "p"],
                                      ["g", "jac_g_x"]),
                 "grad_f": ca.Function("nlp_grad_f", [x, p], [f, ca.gradient(f, x)], ["x", "p"],
                                       ["f", "grad_f_x"])}
