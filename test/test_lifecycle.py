@@ -418,4 +418,9 @@ def test_shutdown_while_configuring_itself_is_a_clean_stop(ros_domain_id: int, m
     finally:
         if rclpy.ok():
             rclpy.shutdown()
+        # the context was shut down directly, so rclpy did not take its signal handlers back:
+        # left in this process, children forked later (sample pools) would inherit them
+        from rclpy.signals import uninstall_signal_handlers
+
+        uninstall_signal_handlers()
     assert made and made[0].configured
