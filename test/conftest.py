@@ -42,7 +42,7 @@ from rclpy.signals import SignalHandlerOptions
 from capture_planner.dds_profile import configure_dds_environment
 
 # Compiled OCP derivatives: one cache folder for the test session and every process it starts
-# (kept between local runs; a clean clone compiles each arm once, ~40 s for the servicer's).
+# (kept between local runs; a clean clone compiles each arm once, ~50 s for the servicer's).
 os.environ.setdefault("CAPTURE_PLANNER_CACHE",
                       os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
                                    ".cache", "compiled"))
@@ -226,7 +226,7 @@ def ros_executor(ros_context: Context) -> Iterator[SpinningExecutor]:
 @pytest.fixture(scope="session", autouse=True)
 def compiled_derivatives() -> None:
     """The servicer's compiled derivatives built before the first test, so that no test with a
-    deadline (a suite's first plan) pays the one-time compile (~40 s on a clean clone)."""
+    deadline (a suite's first plan) pays the one-time compile (~50 s on a clean clone)."""
     from capture_planner.core.config import load_scenario
     from capture_planner.core.dynamics import dynamics_from_scenario
     from capture_planner.core.ocp import ocp_from_scenario

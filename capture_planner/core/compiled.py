@@ -4,7 +4,7 @@ The SX virtual machine interprets one instruction at a time; the same instructio
 run 5-10 times faster (the spatial OCP's per-knot Lagrangian Hessian: 0.36 ms per knot in the
 virtual machine, 0.03 ms compiled with -O1).  CasADi writes the C (``CodeGenerator``) and loads
 the library (``external``); this module only runs the compiler and keeps the libraries in a cache
-keyed by the source's hash, because one compile of a 7-joint arm's derivatives takes ~45 s with
+keyed by the source's hash, because one compile of a 7-joint arm's derivatives takes ~50 s with
 -O1 (the per-knot Hessian is one function of 65 k statements) and must not be paid per process.
 CasADi's own ``jit`` option compiles in a temporary folder on every construction, hence this.
 """

@@ -41,16 +41,17 @@ Solving (bench/bench_planner.py --spatial, 7-joint servicer, N = 12):
   them at joint rate limits, and the active set moves with the boundary).
 * Cold solves screen the IK branches by the cost of their quintic guesses (cheap: inverse
   dynamics at the knots) and solve the cheapest ``max_branches``; the planner solves them side
-  by side in its worker processes (``solve_many``: 1.0 -> 0.7 s for two branches).
-* Where the time goes: an IPOPT iteration costs ~9-11 ms of CPU: MUMPS and IPOPT ~6-8 ms
-  (inertia corrections: the Hessian is indefinite), the Lagrangian Hessian ~1 ms and the
-  constraint Jacobian ~1 ms.  The path constraints' blocks of both (67 k and 30 k SX
-  instructions per knot, 96 % of the derivatives) are compiled to C once per arm
-  (``planner.derivatives``; in the SX virtual machine they cost 8.6 and 4.1 ms); a warm solve
-  takes ~45 iterations.  Measured and not kept: generated C of the whole expanded Hessian
-  (35 MB of source: not compiled in minutes; the per-knot function is 2 MB, 40 s with -O1), a
-  serialised solver (217 MB, loading slower than building), a limited-memory Hessian (warm
-  starts ran 300 iterations without converging, before the normalisation).
+  by side in its worker processes (``solve_many``: 0.9-1.3 -> 0.6-0.8 s for two branches).
+* Where the time goes: an IPOPT iteration costs ~10 ms of CPU: MUMPS and IPOPT ~8 ms
+  (inertia corrections: the Hessian is indefinite), the Lagrangian Hessian ~1.2 ms, the
+  constraint Jacobian ~0.7 ms.  The path constraints, their Jacobian and Hessian blocks (2 k,
+  30 k and 67 k SX instructions per knot, 96 % of the derivatives) are compiled to C once per
+  arm (``planner.derivatives``; in the SX virtual machine the Hessian and the Jacobian cost 8.6
+  and 4.1 ms); a warm solve takes ~42 iterations.  Measured and not kept: generated C of the
+  whole expanded Hessian (35 MB of source: not compiled in minutes; the per-knot functions are
+  2 MB, 50 s with -O1), a serialised solver (217 MB, loading slower than building), a
+  limited-memory Hessian (warm starts ran 300 iterations without converging, before the
+  normalisation).
 """
 
 from __future__ import annotations
