@@ -81,12 +81,7 @@ def compile_functions(name: str, functions: list[ca.Function], configured_cache:
         gen = ca.CodeGenerator(src.name, {"with_header": False})
         for f in functions:
             gen.add(f)
-        cwd = os.getcwd()
-        try:
-            os.chdir(tmp)  # CodeGenerator writes into the working directory
-            gen.generate()
-        finally:
-            os.chdir(cwd)
+        gen.generate(tmp + os.sep)  # into the temporary folder (the working directory unchanged)
         code = src.read_bytes()
         key = hashlib.sha256(code + OPTIMIZATION_FLAG.encode() + cc.encode()).hexdigest()[:20]
         folder = cache_dir(configured_cache)
