@@ -194,9 +194,14 @@ class PlannerProcess:
         self._set(PlannerProcessStatus.READY, f"pid {proc.pid}")
 
     def _kill(self) -> None:
+        """Stop the process and close its pipe; safe to run twice at once (``close()`` from
+        another thread while ``start()`` gives up on the same process)."""
         proc, conn = self._proc, self._conn
         if conn is not None:
-            conn.close()
+            try:
+                conn.close()
+            except OSError:  # closed meanwhile by the other caller
+                pass
         if proc is not None:
             if proc.is_alive():
                 proc.kill()
