@@ -104,8 +104,9 @@ async def _client(port: int, deadline: float) -> dict[str, Any]:
     return out
 
 
-def _graph_node_names(domain_id: int) -> set[str]:
-    """Names of the ROS nodes on ``domain_id`` (a participant of this test's own, 3 s)."""
+def _graph_node_names(domain_id: int, expected: set[str], timeout: float) -> set[str]:
+    """Names of the ROS nodes on ``domain_id`` (a participant of this test's own), gathered until
+    ``expected`` are among them or ``timeout`` [s] has passed."""
     import rclpy
     from rclpy.node import Node
     from rclpy.signals import SignalHandlerOptions
@@ -115,8 +116,8 @@ def _graph_node_names(domain_id: int) -> set[str]:
     try:
         node = Node("graph_probe", context=ctx)
         names: set[str] = set()
-        deadline = time.monotonic() + 3.0
-        while time.monotonic() < deadline:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and not expected <= names:
             names |= set(node.get_node_names())
             time.sleep(0.2)
         node.destroy_node()
@@ -134,8 +135,14 @@ def live_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[SuiteResult, dic
         CONFIG, bag, domain_id=93, timeout=240.0, quiet=True, live=True, live_port=port)))
     thread.start()
     try:
+        # the graph probed while the suite runs, beside the client (after it, the suite may be over)
+        graph: dict[str, set[str]] = {}
+        probe = threading.Thread(target=lambda: graph.setdefault("nodes", _graph_node_names(
+            93, {"recorder", "dynamics_sim", "planner"}, 60.0)))
+        probe.start()
         seen = asyncio.run(_client(port, time.monotonic() + 120.0))
-        seen["graph_nodes"] = _graph_node_names(domain_id=93)  # while the suite still runs
+        probe.join(90.0)
+        seen["graph_nodes"] = graph.get("nodes", set())
     finally:
         thread.join(300.0)
     result = box["r"]
