@@ -4,6 +4,7 @@ reaction wrench of the full model, and the planar optimum of the paper's arm on 
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -217,3 +218,38 @@ def test_free_base_paper_case_equals_the_planar_optimum():
     att_b = np.max(attitude_change(b.base_pose))
     assert att_b == pytest.approx(att_a, rel=5e-3)
     assert np.allclose(b.theta[-1], a.theta[-1], atol=1e-2)
+
+
+def test_a_grasp_point_reachable_only_with_the_base_turned_is_planned_cold():
+    """A grasp point 4 cm beyond the paper's, outside the reach of the arm at the initial base
+    attitude (no IK with the system COM fixed): the arm turns the base as it moves, so the cold
+    solve searches the base rotation (planner.reach_rotation) and finds the optimum the warm
+    start from the paper's plan reaches; planar and free base agree; with the search off the
+    point is refused as out of reach."""
+    sp, sf = load_scenario(PAPER), load_scenario(PAPER_FREE)
+    dp, df = dynamics_from_scenario(sp), dynamics_from_scenario(sf)
+    planar, spatial = ocp_from_scenario(sp, dp), ocp_from_scenario(sf, df)
+    th0 = np.asarray(sp["initial.joint_positions"], float)
+    edge = np.array([2.259, 1.036])
+    com = np.asarray(dp.f_com(np.r_[np.zeros(3), th0])).ravel()
+    assert planar.kin.ik_fixed_com(edge, 0.0, com, th0) == []  # beyond reach at the initial yaw
+    cold, _ = planar.solve_branches(th0, edge, 4.0, np.zeros(3))
+    assert cold.ok, cold.reason
+    assert abs(cold.q[-1, 2]) > 0.1  # the grasp needs the base turned
+    paper, _ = planar.solve_branches(th0, np.array([2.22, 1.0]), 4.0, np.zeros(3))
+    warm = planar.solve(th0, edge, 4.0, np.zeros(3), guess=paper)
+    assert warm.ok and cold.cost == pytest.approx(warm.cost, rel=1e-5)
+    pose0 = np.asarray(sf["initial.base_pose"], float)
+    com_f = np.asarray(df.f_com(np.r_[pose0, th0])).ravel()
+    target = np.r_[edge, 0.0]
+    assert spatial.kin.ik_fixed_com(target, pose0[3:7], com_f, th0) == []
+    branches, quat = spatial.kin.ik_fixed_com_turned(target, pose0[3:7], com_f, th0, 0.5)
+    turned = 2 * np.arccos(min(1.0, abs(float(np.dot(quat, pose0[3:7])))))
+    assert branches and 0.02 <= turned <= 0.5 + 1e-9
+    tip = np.asarray(spatial.kin.f_ee_fixed_com(branches[0].theta, quat, com_f)).ravel()
+    assert np.linalg.norm(tip - target) < 1e-6
+    free, _ = spatial.solve_branches(th0, target, 4.0, pose0)
+    assert free.ok and free.cost == pytest.approx(cold.cost, rel=5e-3)
+    planar.settings = replace(planar.settings, reach_rotation=0.0)
+    refused, _ = planar.solve_branches(th0, edge, 4.0, np.zeros(3))
+    assert refused.status == "out_of_reach"

@@ -340,6 +340,11 @@ SCHEMA: tuple[Param, ...] = (
           "towards the best IK branch; the least J is kept (0: off).", check=_non_negative),
     Param("planner.via_amplitude", "double", 0.5, "Joint offset of the via points of "
           "planner.via_starts at mid-horizon [rad].", check=_positive),
+    Param("planner.reach_rotation", "double", 0.5, "Base rotation [rad] a cold solve may assume "
+          "for the reach at t_f: a grasp point beyond the arm's reach at the initial base attitude "
+          "is tried at the least rotation up to this that brings it into reach (the arm turns the "
+          "base as it moves); beyond it the plan is refused with status 'out_of_reach' (0: the "
+          "initial attitude only).", check=_non_negative),
     Param("planner.singular_threshold", "double", 1e-3, "A plan whose final configuration has the "
           "smallest singular value of the end-effector position Jacobian below this [m/rad] is "
           "refused with status 'singular' (0: not checked).", check=_non_negative),

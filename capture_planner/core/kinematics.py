@@ -29,7 +29,7 @@ import numpy as np
 from .dynamics import FreeFloatingDynamics
 from .model import RobotModel
 from .numeric import FastFunction
-from .rotations import quat_to_rot
+from .rotations import quat_from_axis_angle, quat_multiply, quat_to_rot
 
 
 @dataclass(frozen=True)
@@ -173,6 +173,52 @@ class ArmKinematics:
         seeds = self.seeds if reference is None else np.vstack([reference, self.seeds])
         sols = self._solve(self._step_com, target, [np.atleast_1d(attitude), _as3(com)], seeds)
         return _sort(sols, reference)
+
+    def ik_fixed_com_turned(self, target: np.ndarray, attitude: float | np.ndarray,
+                            com: np.ndarray, reference: np.ndarray | None = None,
+                            max_rotation: float = 0.0) -> tuple[list[IKSolution], np.ndarray]:
+        """IK branches reaching ``target`` [m] with the system COM ``com`` [m] fixed: at the base
+        ``attitude`` (yaw [rad] or quaternion xyzw), else at the least base rotation up to
+        ``max_rotation`` [rad] that brings the target into reach; (branches, attitude used).
+
+        The base attitude at t_f is path dependent: the arm turns the base as it moves, so a
+        point just beyond the reach at the initial attitude can be reachable at t_f.  The
+        rotations tried turn the virtual manipulator's centre r_c + R0 v0 (:func:`virtual_reach`)
+        about the axis (R0 v0) x (target - r_c) (planar: the yaw), towards the target first, by
+        0.02 rad up to ``max_rotation`` in geometric steps; an attitude whose virtual-manipulator
+        ball excludes the target is not solved."""
+        att0 = np.atleast_1d(np.asarray(attitude, float))
+        branches = self.ik_fixed_com(target, att0, com, reference)
+        if branches or not max_rotation > 0.02:
+            return branches, att0
+        c = _as3(com)
+        t3 = _as3(target)
+        bound = self.virtual_reach
+        arm = _attitude_matrix(att0) @ bound[0] if bound is not None else np.zeros(3)
+        axis = np.cross(arm, t3 - c)
+        if att0.size == 1:
+            axes = [np.array([0.0, 0.0, 1.0 if axis[2] >= 0 else -1.0])]
+        elif np.linalg.norm(axis) > 1e-9 * (1 + np.linalg.norm(arm) * np.linalg.norm(t3 - c)):
+            axes = [axis / np.linalg.norm(axis)]
+        else:  # the centre is on the line to the target: no preferred axis, the base axes
+            axes = list(_attitude_matrix(att0).T)
+        angles = np.geomspace(0.02, max_rotation, max(2, math.ceil(4 * math.log10(
+            max_rotation / 0.02)) + 1))
+        for angle in angles:
+            for sign in (1.0, -1.0):
+                for ax in axes:
+                    if att0.size == 1:
+                        att = att0 + sign * angle * ax[2]
+                    else:
+                        att = quat_multiply(quat_from_axis_angle(sign * ax, float(angle)), att0)
+                    if bound is not None and np.linalg.norm(
+                            (t3 - c - _attitude_matrix(att) @ bound[0])[:self.dim]) \
+                            > bound[1] + 1e-9:
+                        continue
+                    branches = self.ik_fixed_com(target, att, com, reference)
+                    if branches:
+                        return branches, att
+        return [], att0
 
     def reach_fixed_com(self, points: np.ndarray, attitude: float | np.ndarray, com: np.ndarray,
                         seeds: np.ndarray | None = None, first_seeds: np.ndarray | None = None,

@@ -73,6 +73,7 @@ class OCPSettings:
     reach_attitude_margin: float = 0.02  # [rad] attitudes around the predicted one tried for reach
     via_starts: int = 2  # extra cold starts through mid-horizon via points (best branch)
     via_amplitude: float = 0.5  # [rad] joint offset of those via points
+    reach_rotation: float = 0.5  # [rad] base rotation searched for the reach of a cold solve
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> OCPSettings:
@@ -80,7 +81,8 @@ class OCPSettings:
                    tolerance=float(scenario["planner.tolerance"]),
                    max_iterations=int(scenario["planner.max_iterations"]),
                    via_starts=int(scenario["planner.via_starts"]),
-                   via_amplitude=float(scenario["planner.via_amplitude"]))
+                   via_amplitude=float(scenario["planner.via_amplitude"]),
+                   reach_rotation=float(scenario["planner.reach_rotation"]))
 
 
 @dataclass
@@ -518,10 +520,14 @@ class CaptureOCP(IpoptOCP):
                 ik = self.kin.nearest_fixed_com(r_ef, att, com, ref)
                 if ik is not None:
                     break
+            turn = dy if warm_ok else max(dy, self.settings.reach_rotation)
+            if ik is None and not warm_ok:
+                turned, _ = self.kin.ik_fixed_com_turned(r_ef, yaw_pred, com, ref, turn)
+                ik = turned[0] if turned else None
             if ik is None:
                 return OCPResult("out_of_reach", f"grasp point {np.asarray(r_ef)[:2]} m is outside "
                                  "the reach of the arm (no IK solution inside the joint limits with "
-                                 f"the system COM fixed and the base attitude within {dy} rad of "
+                                 f"the system COM fixed and the base attitude within {turn} rad of "
                                  f"the predicted {yaw_pred:.4f} rad)",
                                  solve_time=time.perf_counter() - t_start)
             if theta_f_guess is None:
@@ -579,7 +585,8 @@ class CaptureOCP(IpoptOCP):
                        base_pose0: np.ndarray | None = None,
                        dtheta0: np.ndarray | None = None) -> tuple[OCPResult, list[OCPResult]]:
         """Nominal solve: one cold start per IK branch of the final pose (IK at the predicted base
-        pose: attitude of t0, system COM fixed), then ``via_starts`` through via points towards the
+        pose: attitude of t0, else the least base rotation up to ``reach_rotation`` that brings the
+        grasp point into reach, system COM fixed), then ``via_starts`` through via points towards the
         best branch (``_via_starts``); keeps the feasible solution of least cost.
         Returns (best, all results)."""
         t_start = time.perf_counter()
@@ -588,11 +595,14 @@ class CaptureOCP(IpoptOCP):
             return bad, []
         pv = self.par.split(self.parameters(theta0, r_ef, horizon, base_pose0, dtheta0))
         com = np.asarray(self.dyn.f_com(np.r_[pv["pose0"], pv["theta0"]])).ravel()
-        branches = self.kin.ik_fixed_com(r_ef, pv["pose0"][2], com, reference=pv["theta0"])
+        branches, _ = self.kin.ik_fixed_com_turned(r_ef, pv["pose0"][2], com, pv["theta0"],
+                                                   self.settings.reach_rotation)
         if not branches:
             return OCPResult("out_of_reach", f"grasp point {np.asarray(r_ef)[:2]} m is outside the "
                              "reach of the arm (no IK solution inside the joint limits with the "
-                             "system COM fixed)", solve_time=time.perf_counter() - t_start), []
+                             "system COM fixed and the base turned by up to "
+                             f"{self.settings.reach_rotation} rad)",
+                             solve_time=time.perf_counter() - t_start), []
         results = []
         for i, br in enumerate(branches):
             r = self.solve(theta0, r_ef, horizon, base_pose0, dtheta0, theta_f_guess=br.theta,

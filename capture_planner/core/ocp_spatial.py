@@ -502,10 +502,16 @@ class SpatialCaptureOCP(IpoptOCP):
             ref = guess.theta[-1] if warm_ok else theta_f_guess
             ref = ref if ref is not None else theta0
             ik = self.kin.nearest_fixed_com(r_ef, quat_pred, com, ref)
+            if ik is None and not warm_ok:
+                turned, _ = self.kin.ik_fixed_com_turned(r_ef, quat_pred, com, ref,
+                                                         self.settings.reach_rotation)
+                ik = turned[0] if turned else None
             if ik is None:
                 return OCPResult("out_of_reach", f"grasp point {np.asarray(r_ef)[:3]} m is outside "
                                  "the reach of the arm (no IK solution inside the joint limits with "
-                                 "the system COM fixed at the predicted base attitude)",
+                                 "the system COM fixed at the predicted base attitude"
+                                 + ("" if warm_ok else ", turned by up to "
+                                    f"{self.settings.reach_rotation} rad") + ")",
                                  solve_time=time.perf_counter() - t_start)
             if theta_f_guess is None:
                 theta_f_guess = ik.theta
@@ -565,7 +571,8 @@ class SpatialCaptureOCP(IpoptOCP):
                        base_pose0: np.ndarray | None = None, dtheta0: np.ndarray | None = None,
                        solve_many: Any = None, **kw: Any) -> tuple[OCPResult, list[OCPResult]]:
         """Cold solves from up to ``max_branches`` IK solutions of the final position (system COM
-        fixed, attitude of t0; a redundant arm has a continuum of them: the distinct converged
+        fixed, attitude of t0, else the least base rotation up to ``reach_rotation`` that brings
+        the grasp point into reach; a redundant arm has a continuum of them: the distinct converged
         solutions from the IK seeds), screened by the cost of their initial guesses; keeps the
         feasible solution of least cost.  ``solve_many`` (``SampleSolver.solve_many``: a list of
         ``solve`` keyword sets -> their results) solves the branches that pass the screen side by
@@ -576,12 +583,14 @@ class SpatialCaptureOCP(IpoptOCP):
             return bad, []
         p = self.parameters(theta0, r_ef, horizon, base_pose0, dtheta0)
         th0 = p[self.par["theta0"]]
-        branches = self.kin.ik_fixed_com(r_ef, p[self.par["pose0"]][3:7], self._com(p),
-                                         reference=th0)
+        branches, _ = self.kin.ik_fixed_com_turned(r_ef, p[self.par["pose0"]][3:7], self._com(p),
+                                                   th0, self.settings.reach_rotation)
         if not branches:
             return OCPResult("out_of_reach", f"grasp point {np.asarray(r_ef)[:3]} m is outside the "
                              "reach of the arm (no IK solution inside the joint limits with the "
-                             "system COM fixed)", solve_time=time.perf_counter() - t_start), []
+                             "system COM fixed and the base turned by up to "
+                             f"{self.settings.reach_rotation} rad)",
+                             solve_time=time.perf_counter() - t_start), []
         # cheap screening: the quintic guess towards every branch and its cost J; the
         # ``max_branches`` cheapest are solved from the cheapest up, and a branch whose guess costs
         # more than ``branch_screen_ratio`` times the cheapest is skipped once one has converged
