@@ -52,6 +52,12 @@ Solving (bench/bench_planner.py --spatial, 7-joint servicer, N = 12):
   2 MB, 50 s with -O1), a serialised solver (217 MB, loading slower than building), a
   limited-memory Hessian (warm starts ran 300 iterations without converging, before the
   normalisation).
+* Why warm starts take ~42 iterations here and 15 on the paper's arm on a free base: the 7-joint
+  arm moves almost reactionlessly, and a perturbed boundary moves the optimum by orders of
+  magnitude in J.  Measured alternatives (``bench/bench_spatial_alternatives.py``): the
+  nominal's parametric sensitivity predicts points far off the constraints, an SQP with OSQP does
+  not converge, fatrop on a stage-wise prototype has a 2-3 ms search direction but needs as many
+  iterations and converges less often.
 """
 
 from __future__ import annotations
