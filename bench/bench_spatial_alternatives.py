@@ -4,7 +4,7 @@
     PYTHONPATH=. .venv/bin/python bench/bench_spatial_alternatives.py [config] [--samples 12]
                                        [--offset 0.25 0.15 0.2 | --grasp X Y Z] [--horizon 5]
                                        [--grasp-std 0.02 0.02 0.02]
-                                       [--skip cold,sensitivity,sqp,fatrop]
+                                       [--skip cold,sensitivity,sqp,fatrop,gauss-newton]
 
 The nominal is the 7-joint servicer's plan of ``bench/bench_planner.py --spatial`` (grasp point
 0.25, 0.15, 0.2 m from the initial tip, t_f = 5 s); the samples perturb theta(t0) by 0.01 rad
@@ -30,6 +30,9 @@ Per sample:
    accelerations, Euler for the MRP, the same path constraints and boundaries; 2N intervals for
    the planner's 2N + 1 knots) is solved by fatrop and by IPOPT, cold from the nominal and warm:
    iterations, the search direction's time per iteration (fatrop's statistics) and the total.
+5. IPOPT with a Gauss-Newton Hessian: J is a sum of squares (Simpson's weights times
+   |tau_r|^2 at the knots), so 2 J_r^T J_r is positive semidefinite and needs no second
+   derivatives of the path constraints (whose curvature it drops), from the nominal.
 """
 
 from __future__ import annotations
@@ -168,7 +171,8 @@ def main() -> int:
     ap.add_argument("--horizon", type=float, default=5.0, help="t_f - t0 [s]")
     ap.add_argument("--grasp-std", type=float, nargs=3, default=(0.02, 0.02, 0.02),
                     help="standard deviation of the sampled grasp point per axis [m]")
-    ap.add_argument("--skip", default="", help="comma-separated: cold, sensitivity, sqp, fatrop")
+    ap.add_argument("--skip", default="",
+                    help="comma-separated: cold, sensitivity, sqp, fatrop, gauss-newton")
     a = ap.parse_args()
     skip = set(a.skip.split(","))
     s = load_scenario(a.config)
@@ -302,7 +306,53 @@ def main() -> int:
             if sd:
                 print(f"      fatrop's search direction: median {1e3 * np.median(sd):.1f} ms per "
                       "iteration")
+
+    if "gauss-newton" not in skip:
+        print("5. IPOPT with a Gauss-Newton Hessian (200 iterations at most):")
+        solver = gauss_newton_solver(ocp)
+        times, its, ok, per_it = [], [], 0, []
+        for th, ref in draws:
+            p = ocp.parameters(th, ref, t_f, pose0, cost_scale=1.0 / nominal.cost)
+            t = time.perf_counter()
+            solver(x0=nominal.w, p=p, lbx=ocp.lbx, ubx=ocp.ubx, lbg=ocp.lbg, ubg=ocp.ubg)
+            dt, st = time.perf_counter() - t, solver.stats()
+            per_it.append(dt / max(1, st["iter_count"]))
+            if st["success"]:
+                ok += 1
+                times.append(dt)
+                its.append(int(st["iter_count"]))
+        median_line("IPOPT, Gauss-Newton Hessian", times, its, ok, len(draws))
+        print(f"      {1e3 * np.median(per_it):.1f} ms per iteration")
     return 0
+
+
+def gauss_newton_solver(ocp: SpatialCaptureOCP) -> Any:
+    """IPOPT on the planner's NLP with the Lagrangian Hessian replaced by the cost's Gauss-Newton
+    matrix lam_f 2 J_r^T J_r (r: the square roots of Simpson's weights times tau_r per knot)."""
+    x, p = ocp.nlp["x"], ocp.nlp["p"]
+    z = ocp.knot.split(ca.reshape(x, ocp.nz, ocp.K))
+    par = ocp.par.split(p)
+    h = par["horizon"] / ocp.N
+    I0 = ca.DM(ocp.I0)
+    residuals = []
+    for k in range(ocp.K):
+        weight = 4 if k % 2 else (1 if k in (0, ocp.K - 1) else 2)
+        w, dw = z["w"][:, k], z["dw"][:, k]
+        residuals.append(ca.sqrt(par["cost_scale"] * h / 6 * weight)
+                         * (I0 @ dw + ca.cross(w, I0 @ w)))
+    r = ca.vertcat(*residuals)
+    jr = ca.jacobian(r, x)
+    lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", ocp.ng)
+    hess = ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [ca.triu(lam_f * 2 * (jr.T @ jr))],
+                       ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+    deriv = ocp._derivatives()
+    s = ocp.settings
+    return ca.nlpsol("gauss_newton", "ipopt", ocp._solver_nlp or ocp.nlp, {
+        "ipopt": {"tol": s.tolerance, "max_iter": 200, "print_level": 0, "sb": "yes",
+                  "mumps_pivot_order": 4, "acceptable_tol": 1e-4, "acceptable_iter": 5,
+                  "constr_viol_tol": 1e-6},
+        "print_time": False, "error_on_fail": False, "hess_lag": hess,
+        "jac_g": deriv["jac_g"], "grad_f": deriv["grad_f"]})
 
 
 if __name__ == "__main__":
