@@ -174,6 +174,17 @@ class ArmKinematics:
         sols = self._solve(self._step_com, target, [np.atleast_1d(attitude), _as3(com)], seeds)
         return _sort(sols, reference)
 
+    def _within_virtual_reach(self, points: np.ndarray, attitude: np.ndarray,
+                              com: np.ndarray) -> np.ndarray:
+        """Bool (k,): the points (k, dim) [m] inside the virtual manipulator's ball about
+        r_c + R0 v0 (:func:`virtual_reach`; all True for arms without one): the exact necessary
+        condition of reach with the system COM fixed at ``com`` and the base at ``attitude``."""
+        bound = self.virtual_reach
+        if bound is None:
+            return np.ones(len(points), bool)
+        centre = com[:self.dim] + (_attitude_matrix(attitude) @ bound[0])[:self.dim]
+        return np.linalg.norm(points - centre, axis=1) <= bound[1] + 1e-9
+
     def ik_fixed_com_turned(self, target: np.ndarray, attitude: float | np.ndarray,
                             com: np.ndarray, reference: np.ndarray | None = None,
                             max_rotation: float = 0.0) -> tuple[list[IKSolution], np.ndarray]:
@@ -211,9 +222,7 @@ class ArmKinematics:
                         att = att0 + sign * angle * ax[2]
                     else:
                         att = quat_multiply(quat_from_axis_angle(sign * ax, float(angle)), att0)
-                    if bound is not None and np.linalg.norm(
-                            (t3 - c - _attitude_matrix(att) @ bound[0])[:self.dim]) \
-                            > bound[1] + 1e-9:
+                    if not self._within_virtual_reach(t3[None, :self.dim], att, c)[0]:
                         continue
                     branches = self.ik_fixed_com(target, att, com, reference)
                     if branches:
@@ -243,10 +252,7 @@ class ArmKinematics:
         c = _as3(com)
         att = np.atleast_1d(np.asarray(attitude, float))
         pending = np.ones(k, bool)
-        bound = self.virtual_reach
-        if bound is not None:
-            centre = c[:self.dim] + (_attitude_matrix(att) @ bound[0])[:self.dim]
-            pending &= np.linalg.norm(pts - centre, axis=1) <= bound[1] + 1e-9
+        pending &= self._within_virtual_reach(pts, att, c)
         rounds: list[tuple[np.ndarray | None, np.ndarray]] = []
         if first_seeds is not None:
             rounds.append((np.asarray(first_seeds, float).reshape(k, self.n), np.zeros(0)))
