@@ -424,3 +424,30 @@ def test_shutdown_while_configuring_itself_is_a_clean_stop(ros_domain_id: int, m
 
         uninstall_signal_handlers()
     assert made and made[0].configured
+
+
+@pytest.mark.parametrize("make", ["estimator", "recorder"])
+def test_a_transition_the_state_cannot_take_is_refused_and_the_node_answers_on(
+        ros_context, ros_executor, client, tmp_path: Path, make: str) -> None:
+    """activate / deactivate from unconfigured (no such transition in the lifecycle state
+    machine): the request answers success = False and the node keeps serving (rclpy's own
+    change_state service raised out of the executor, so the node went deaf)."""
+    if make == "estimator":
+        from capture_planner.nodes.target_estimator import TargetEstimator
+
+        node = TargetEstimator(context=ros_context, cli_args=_args())
+        name = "target_estimator"
+    else:
+        from capture_planner.nodes.recorder import Recorder
+
+        node = Recorder(tmp_path / "r.mcap", topics=[CLOCK], autostart=False,
+                        context=ros_context)
+        name = node.get_name()
+    ros_executor.add_node(node)
+    lc = LifecycleClient(client, name)
+    assert lc.state() == UNCONFIGURED
+    assert not lc.change(Transition.TRANSITION_ACTIVATE, timeout=10.0)
+    assert not lc.change(Transition.TRANSITION_DEACTIVATE, timeout=10.0)
+    assert lc.state() == UNCONFIGURED
+    assert lc.change(Transition.TRANSITION_CONFIGURE)
+    assert lc.state() == INACTIVE

@@ -220,6 +220,28 @@ def _exits_on_config_error(node: Node) -> bool:
 _ENTITY_KINDS = ("subscriptions", "publishers", "timers", "clients", "services")
 
 
+def refuse_invalid_transitions(node: LifecycleNode) -> None:
+    """Make ``node``'s ``change_state`` service answer success = False for a transition its
+    current state does not have (e.g. activate while unconfigured, or a request that meets the
+    node's own shutdown).  rclpy's service lets the state machine's ``RCLError`` escape into the
+    executor, which stops spinning the node: it answers nothing after that.  Wrapped here because
+    rclpy offers no hook: the service's callback is replaced in place."""
+    service = node._service_change_state
+    handle = service.callback
+
+    def change_state(request: Any, response: Any) -> Any:
+        try:
+            return handle(request, response)
+        except RCLError as exc:
+            node.get_logger().warning(
+                f"lifecycle transition {request.transition.id} refused in state "
+                f"{node._state_machine.current_state[1]}: {exc}")
+            response.success = False
+            return response
+
+    service.callback = change_state
+
+
 class ManagedNode(LifecycleNode):
     """A managed node of the suite (the lifecycle in the module docstring).
 
@@ -238,6 +260,7 @@ class ManagedNode(LifecycleNode):
 
     def __init__(self, node_name: str, task: str, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
+        refuse_invalid_transitions(self)
         self.diag = DiagnosticsPublisher(self, task)
         self.config_error: str | None = None
         self.active = False

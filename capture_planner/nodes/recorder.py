@@ -58,6 +58,7 @@ from capture_msgs_py.qos import DIAGNOSTICS_QOS, STATE_QOS, qos_to_dict, recorde
 from capture_msgs_py.topics import DIAGNOSTICS, TOPICS, message_class, registry_key, topic_spec
 from capture_planner.bag import DEFAULT_CHUNK_SIZE, BagWriter
 from capture_planner.cli_flags import add_output
+from capture_planner.nodes.common import refuse_invalid_transitions
 
 _STOP = object()
 #: The live view's feed goes out in batches: every _FEED_PERIOD_S [s] (a viewer draws at 60 Hz
@@ -130,6 +131,7 @@ class Recorder(LifecycleNode):
                  node_name: str = "recorder", scenario: Any = None, autostart: bool = True,
                  **node_kwargs: Any) -> None:
         super().__init__(node_name, **node_kwargs)
+        refuse_invalid_transitions(self)
         if topics is None:
             topic_types = {name: spec.type_name for name, spec in TOPICS.items()}
         elif isinstance(topics, Mapping):
