@@ -30,8 +30,14 @@
       contact_window: 3.0       # the wrist nears the box in the last 3 s of the approach to the grasp face
       intervals: 12             # 7 joints, 6-DOF base: per-iteration cost grows with N (bench/bench_planner.py)
       tolerance: 1.0e-6
-      max_branches: 2           # the 4 cheapest IK-branch guesses all reached J within 3 % (2.28-2.35e-4)
-      via_starts: 0             # via-point starts found only worse optima here (4.7e-4, 5.3e-4 against 2.3e-4), a cold solve each
+      # The 7 joints have a 4-D reaction null space whose tip map has full rank: the tip reaches
+      # any nearby point without turning the base, so J alone has a continuum of near-zero minima
+      # (J 2.3e-4, 0.2 mrad of attitude change) and IPOPT needed ~42 iterations per warm start.
+      # The secondary term picks the smoothest of them (J 3.1e-2 = 0.08 N m RMS, 3.2 mrad) and
+      # makes the optimum isolated: warm starts converge in ~5 iterations to the cold optimum.
+      acceleration_weight: 0.1  # [N^2 m^2 s^4 / rad^2] (bench/bench_planner.py --spatial)
+      max_branches: 2           # the 4 cheapest IK-branch guesses and 2 via-point starts reached the same optimum
+      via_starts: 0             # (objective 3.67e-2), a cold solve each
       sigma_initial: [0.02, 0.02, 0.02]
       sigma_final: [0.02, 0.02, 0.02]
     estimator:

@@ -253,3 +253,91 @@ def test_a_grasp_point_reachable_only_with_the_base_turned_is_planned_cold():
     planar.settings = replace(planar.settings, reach_rotation=0.0)
     refused, _ = planar.solve_branches(th0, edge, 4.0, np.zeros(3))
     assert refused.status == "out_of_reach"
+
+
+def reaction_null_space(scenario, d):
+    """Pinocchio's centroidal momentum map at the initial joint angles (base at the origin, not
+    turning): the joint and base-translation rates with zero momentum (the reaction null space)
+    and the tip velocities they give (rows: world axes)."""
+    pm = pin_model(scenario, d)
+    q = np.r_[np.zeros(6), 1.0, np.asarray(scenario["initial.joint_positions"], float)]
+    data = pm.createData()
+    cols = np.r_[0:3, 6:pm.nv]  # base linear velocity and the joint rates; base rate zero
+    momentum = pin.computeCentroidalMap(pm, data, q)[:, cols]
+    _, sv, vt = np.linalg.svd(momentum)
+    rank = int(np.sum(sv > 1e-9 * sv[0]))
+    null = vt[rank:].T
+    pin.computeJointJacobians(pm, data, q)
+    pin.updateFramePlacements(pm, data)
+    tip = pin.getFrameJacobian(pm, data, pm.getFrameId("end_effector"),
+                               pin.LOCAL_WORLD_ALIGNED)[:3][:, cols]
+    return null, np.linalg.svd(tip @ null, compute_uv=False)
+
+
+def test_the_servicer_arm_has_a_reaction_null_space_that_moves_the_tip_anywhere(servicer,
+                                                                                 nominal):
+    """7 joints, 6 momentum rows: a 4-D null space whose tip map has full rank, so the tip reaches
+    nearby points without turning the base and J alone has a continuum of near-zero minima (the
+    N = 8 plan: J 1.2e-3 N^2 m^2 s, 2 mrad; the paper's arm: J ~ 8, 0.1 rad).  The paper's 2-joint arm has a 1-D null
+    space: its tip cannot follow a general planar path reactionlessly, its optimum is isolated."""
+    null, tip_sv = reaction_null_space(*servicer)
+    assert null.shape[1] == 4 and tip_sv.size == 3 and tip_sv.min() > 1e-2
+    s = load_scenario(PAPER_FREE)
+    null_p, tip_p = reaction_null_space(s, dynamics_from_scenario(s))
+    assert null_p.shape[1] == 1 and tip_p.size == 1  # rank 1 < the 2 of a planar tip path
+    assert nominal.cost < 1e-2 and np.max(attitude_change(nominal.base_pose)) < 5e-3
+
+
+def simpson(t, values):
+    """Simpson's rule over the 2N + 1 knots (interval ends and midpoints)."""
+    h = t[2] - t[0]
+    return float(np.sum(h / 6 * (values[0:-1:2] + 4 * values[1::2] + values[2::2])))
+
+
+@pytest.fixture(scope="module")
+def smooth(servicer):
+    """The servicer's OCP with the secondary objective (planner.acceleration_weight)."""
+    _, d = servicer
+    return SpatialCaptureOCP(d, OCPSettings(intervals=8, tolerance=1e-8),
+                             spatial=SpatialSettings(acceleration_weight=0.1))
+
+
+def test_the_secondary_objective_is_reported_apart_from_j(smooth, start):
+    """``cost`` is the paper's J (Simpson's rule of |tau_r|^2 from the plan's rows), ``objective``
+    J + w int |ddtheta|^2; the plan stays nearly reactionless (J small, a few mrad)."""
+    th0, pose0, r_ef = start
+    plan, _ = smooth.solve_branches(th0, r_ef, T_F, pose0)
+    assert plan.ok, plan.reason
+    j = simpson(plan.t, np.sum(plan.tau_r**2, axis=1))
+    acc = simpson(plan.t, np.sum(plan.dv[:, 6:] ** 2, axis=1))
+    assert plan.cost == pytest.approx(j, rel=1e-9)
+    assert plan.objective == pytest.approx(j + 0.1 * acc, rel=1e-6)
+    assert acc > 0 and plan.cost < 0.2 and np.max(attitude_change(plan.base_pose)) < 1e-2
+    assert smooth.warm_start_duals  # a well-posed objective: warm starts reuse the multipliers
+
+
+def test_with_the_secondary_objective_warm_and_cold_solves_find_the_same_plan(servicer, smooth,
+                                                                            start):
+    """The optimum is isolated: from the nominal, warm starts on perturbed boundaries (0.01 rad,
+    2 cm) land on the plan the cold solve over the IK branches finds (J alone: up to 7 times
+    apart).  Re-simulated on Pinocchio the smooth plan ends within 2 mm of the grasp point
+    (measured 0.003 mm; the plan of J alone misses by 53 mm on this mesh)."""
+    s, d = servicer
+    th0, pose0, r_ef = start
+    nominal_w, _ = smooth.solve_branches(th0, r_ef, T_F, pose0)
+    assert nominal_w.ok, nominal_w.reason
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        th, ref = th0 + rng.normal(0, 0.01, d.n), r_ef + rng.normal(0, 0.02, 3)
+        warm = smooth.solve(th, ref, T_F, pose0, guess=nominal_w)
+        cold, _ = smooth.solve_branches(th, ref, T_F, pose0)
+        assert warm.ok and cold.ok, (warm.reason, cold.reason)
+        assert warm.objective == pytest.approx(cold.objective, rel=1e-4)
+        assert np.max(np.abs(warm.theta - cold.theta)) < 1e-3
+    check_resimulation(s, d, nominal_w, th0, pose0, r_ef)
+
+
+def test_a_planar_scenario_refuses_the_secondary_objective():
+    s = load_scenario(PAPER).with_overrides(**{"planner.acceleration_weight": 0.1})
+    with pytest.raises(ValueError, match="planner.acceleration_weight"):
+        ocp_from_scenario(s, dynamics_from_scenario(s))

@@ -328,6 +328,11 @@ SCHEMA: tuple[Param, ...] = (
     Param("planner.branch_screen_ratio", "double", 10.0, "A cold spatial solve skips an IK branch "
           "whose initial guess costs more than this times the cheapest branch's guess once a "
           "branch has converged.", check=_positive),
+    Param("planner.acceleration_weight", "double", 0.0, "Weight w of the secondary objective of "
+          "the free-root planner [N^2 m^2 s^4 / rad^2]: it minimises J + w int |ddtheta|^2 dt. An "
+          "arm with more joints than the 3 of the tip position and the 3 of zero base rotation has "
+          "a reaction null space: a continuum of plans with J near 0, among which w picks the "
+          "smoothest (0: J alone, the paper's objective).", check=_non_negative),
     Param("planner.derivatives", "string", "compiled", "Where the spatial OCP's derivatives run: "
           "'compiled' (C from the system's C compiler, once per arm, kept in "
           "planner.compile_cache; the SX virtual machine when no compiler works) or 'sx' (CasADi's "

@@ -114,6 +114,9 @@ class OCPResult:
     lam_g: np.ndarray | None = None
     nbq: int = 3  # base coordinates in q: 3 planar [x, y, yaw], 7 free [p, quaternion xyzw]
     cost_scale: float = 1.0  # factor on J in the NLP objective of this solve (multipliers scale so)
+    # what the NLP minimised, unscaled: J plus the free-root planner's secondary term
+    # (``planner.acceleration_weight``); inf when nothing was solved
+    objective: float = math.inf
 
     @property
     def ok(self) -> bool:
@@ -251,7 +254,7 @@ class IpoptOCP:
         ok = [r for r in results if r.ok]
         if not ok or self.settings.via_starts <= 0:
             return
-        best = min(ok, key=lambda r: r.cost)
+        best = min(ok, key=lambda r: r.objective)
         for via in via_offsets(self.n, self.settings.via_amplitude, self.settings.via_starts):
             r = solve_from(via, theta_f[best.branch])
             r.branch = best.branch
@@ -577,7 +580,8 @@ class CaptureOCP(IpoptOCP):
         t = np.linspace(0.0, horizon, K)
         status, reason, iters, status_txt = self._classify(sol, stats, wv, horizon)
         return OCPResult(status=status, reason=reason, t=t, q=q, v=v, dv=dv, tau=tau.T,
-                         tau_r=self.I0 * alpha, cost=float(sol["f"]), iterations=iters,
+                         tau_r=self.I0 * alpha, cost=float(sol["f"]),
+                         objective=float(sol["f"]), iterations=iters,
                          ipopt_status=status_txt, w=wv, lam_x=np.asarray(sol["lam_x"]).ravel(),
                          lam_g=np.asarray(sol["lam_g"]).ravel())
 
@@ -620,7 +624,7 @@ class CaptureOCP(IpoptOCP):
         ok = [r for r in results if r.ok]
         total = time.perf_counter() - t_start
         if ok:
-            best = min(ok, key=lambda r: r.cost)
+            best = min(ok, key=lambda r: r.objective)
             return replace(best, solve_time=total), results
         worst = results[0]
         reasons = "; ".join(f"branch {r.branch}: {r.reason}" for r in results)
@@ -632,9 +636,11 @@ def ocp_from_scenario(scenario: Scenario, dynamics: FreeFloatingDynamics) -> Any
     ``SpatialCaptureOCP`` (free)."""
     settings = OCPSettings.from_scenario(scenario)
     if dynamics.model.planar:
-        if scenario["planner.terminal"] != "rest" or scenario["planner.approach_cone"] > 0:
-            raise ValueError("planner.terminal 'match' and planner.approach_cone are implemented "
-                             "for a free root joint only (scenario.root_joint: free)")
+        if scenario["planner.terminal"] != "rest" or scenario["planner.approach_cone"] > 0 \
+                or scenario["planner.acceleration_weight"] > 0:
+            raise ValueError("planner.terminal 'match', planner.approach_cone and "
+                             "planner.acceleration_weight are implemented for a free root joint "
+                             "only (scenario.root_joint: free)")
         return CaptureOCP(dynamics, settings)
     from .ocp_spatial import SpatialCaptureOCP, SpatialSettings
 
@@ -642,6 +648,7 @@ def ocp_from_scenario(scenario: Scenario, dynamics: FreeFloatingDynamics) -> Any
                               approach_cone=float(scenario["planner.approach_cone"]),
                               max_branches=int(scenario["planner.max_branches"]),
                               branch_screen_ratio=float(scenario["planner.branch_screen_ratio"]),
+                              acceleration_weight=float(scenario["planner.acceleration_weight"]),
                               derivatives=str(scenario["planner.derivatives"]),
                               compile_cache=str(scenario["planner.compile_cache"]))
     return SpatialCaptureOCP(dynamics, replace(settings, warm_max_iterations=80), spatial=spatial)

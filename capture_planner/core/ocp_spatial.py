@@ -134,9 +134,14 @@ class SpatialSettings:
     max_branches: int = 4
     branch_screen_ratio: float = 10.0
     cost_floor: float = 1e-6
-    # measured on the 7-joint servicer (2 cm / 0.01 rad perturbations, N = 12): primal-dual warm
-    # starts converged in 3 of 8 within 80 iterations, primal-only warm starts 8 of 8 (median 34)
-    warm_start_duals: bool = False
+    # planner.acceleration_weight [N^2 m^2 s^4 / rad^2]: the NLP minimises J + w int |ddtheta|^2
+    acceleration_weight: float = 0.0
+    # None: reuse them when the objective has the secondary term.  Measured on the 7-joint
+    # servicer (bench/bench_spatial_alternatives.py, 12 perturbations of 2 cm / 0.01 rad, N = 12):
+    # with J alone primal-dual warm starts converged in 3 of 8 within 80 iterations, primal-only
+    # ones 11 of 12 (median 42); with acceleration_weight 0.03 primal-only 11 of 12 (median 8),
+    # primal-dual 12 of 12 (median 5)
+    warm_start_duals: bool | None = None
     derivatives: str = "compiled"  # IPOPT's derivatives: "compiled" (C, cached) or "sx"
     compile_cache: str = ""  # folder of the compiled libraries ("": the user's cache folder)
 
@@ -168,7 +173,8 @@ class SpatialCaptureOCP(IpoptOCP):
         self.knot = Layout(sigma=3, theta=n, dtheta=n, w=3, dw=3, ddtheta=n, tau=n)
         self.par = Layout(theta0=n, dtheta0=n, pose0=7, r_ef=3, v_ef=3, horizon=1, axis=3,
                           cost_scale=1)
-        self.warm_start_duals = self.spatial.warm_start_duals
+        self.warm_start_duals = self.spatial.acceleration_weight > 0 \
+            if self.spatial.warm_start_duals is None else self.spatial.warm_start_duals
         self.nz = self.knot.size
         self.expand = True
         self._build_model()
@@ -311,10 +317,16 @@ class SpatialCaptureOCP(IpoptOCP):
         f_tr2 = ca.Function("reaction_torque_sq", [w_sym, dw_sym], [ca.dot(tr, tr)])
         tr2 = f_tr2.map(K)(z["w"], z["dw"])
         J = ca.sum2(h / 6 * (tr2[:, i0] + 4 * tr2[:, im] + tr2[:, i1]))
-        # the objective is J / J_ref (``cost_scale`` = 1 / J_ref, J_ref the cost of the solution
-        # warm started from, 1 cold): J of a near-reactionless redundant arm is ~1e-4, far below
-        # IPOPT's absolute tolerances
-        self.nlp = {"x": ca.vec(Z), "p": Pv, "f": p["cost_scale"] * J, "g": G}
+        # secondary objective: int |ddtheta|^2 (Simpson), weighted by ``acceleration_weight``;
+        # it selects one plan among the reaction null space's continuum of near-zero J
+        acc2 = ca.sum1(z["ddtheta"] ** 2)
+        R = ca.sum2(h / 6 * (acc2[:, i0] + 4 * acc2[:, im] + acc2[:, i1]))
+        objective = J + self.spatial.acceleration_weight * R if \
+            self.spatial.acceleration_weight > 0 else J
+        # the objective is (J + w R) / ref (``cost_scale`` = 1 / ref, ref the objective of the
+        # solution warm started from, 1 cold): J of a near-reactionless redundant arm is ~1e-4,
+        # far below IPOPT's absolute tolerances
+        self.nlp = {"x": ca.vec(Z), "p": Pv, "f": p["cost_scale"] * objective, "g": G}
         vmax = np.where(np.isfinite(self.velocity_limit), self.velocity_limit, np.inf)
         lb = self.knot.full(-np.inf, K, theta=self.lower, tau=-self.effort, dtheta=-vmax)
         ub = self.knot.full(np.inf, K, theta=self.upper, tau=self.effort, dtheta=vmax)
@@ -529,8 +541,8 @@ class SpatialCaptureOCP(IpoptOCP):
                 theta0, theta_f_guess, horizon, p[self.par["dtheta0"]])
         # warm from a solution: J normalised by its cost; cold: J itself (normalising by the
         # guess's cost, ~0.6 on the servicer, changed nothing but one branch's local optimum)
-        scale = 1.0 / max(guess.cost, self.spatial.cost_floor) \
-            if warm and guess.ok and math.isfinite(guess.cost) else 1.0
+        scale = 1.0 / max(guess.objective, self.spatial.cost_floor) \
+            if warm and guess.ok and math.isfinite(guess.objective) else 1.0
         p[self.par["cost_scale"]] = scale
         args: dict[str, Any] = {"p": p, "lbx": self.lbx, "ubx": self.ubx, "lbg": self.lbg,
                                 "ubg": self.ubg, "x0": x0}
@@ -566,8 +578,8 @@ class SpatialCaptureOCP(IpoptOCP):
         status, reason, iters, txt = self._classify(sol, stats, wv, horizon)
         scale = float(p[self.par["cost_scale"]][0])
         res = OCPResult(status=status, reason=reason, t=np.linspace(0.0, horizon, K), q=q, v=v,
-                        dv=dv, tau=z["tau"].T, tau_r=tau_r, cost=float(sol["f"]) / scale,
-                        cost_scale=scale,
+                        dv=dv, tau=z["tau"].T, tau_r=tau_r, cost=self.guess_cost(wv, horizon),
+                        objective=float(sol["f"]) / scale, cost_scale=scale,
                         iterations=iters, ipopt_status=txt, w=wv,
                         lam_x=np.asarray(sol["lam_x"]).ravel(),
                         lam_g=np.asarray(sol["lam_g"]).ravel(), nbq=7)
@@ -637,7 +649,7 @@ class SpatialCaptureOCP(IpoptOCP):
         ok = [r for r in results if r.ok]
         total = time.perf_counter() - t_start
         if ok:
-            return replace(min(ok, key=lambda r: r.cost), solve_time=total), results
+            return replace(min(ok, key=lambda r: r.objective), solve_time=total), results
         reasons = "; ".join(f"branch {r.branch}: {r.reason}" for r in results)
         return replace(results[0], reason=reasons, solve_time=total), results
 
