@@ -6,8 +6,9 @@ On random reachable scenarios (initial joint angles and a grasp point drawn insi
 horizon 3-5 s) the planner's nominal solve (``solve_branches``: one cold start per IK branch of the
 final position) is compared with the best of ``starts`` cold solves from random final joint
 angles inside the limits.  Planar: the paper's arm (cube base); spatial: the same arm on a free
-6-DOF base (config/paper_table1_free_base.yaml).  Prints per scenario J_planner / J_best - 1 and
-the share within 1 %.
+6-DOF base (config/paper_table1_free_base.yaml).  Prints per scenario the planner's objective over
+the best one, minus 1 (J itself for these files: no secondary objective), and the share within
+1 %.
 """
 
 from __future__ import annotations
@@ -52,13 +53,13 @@ def run(config: Path, scenarios: int, starts: int, seed: int) -> list[float]:
             guess = rng.uniform(lo, hi)
             r = ocp.solve(th0, r_ef, horizon, pose0, theta_f_guess=guess, check_reach=False)
             if r.ok:
-                costs.append(r.cost)
+                costs.append(r.objective)
         if not costs:
             continue
-        ref = min(min(costs), best.cost)
-        gap = best.cost / ref - 1
+        ref = min(min(costs), best.objective)
+        gap = best.objective / ref - 1
         gaps.append(gap)
-        print(f"   {len(gaps):2d}: J planner {best.cost:10.4f}  best of {len(costs):2d} random "
+        print(f"   {len(gaps):2d}: objective planner {best.objective:10.4f}  best of {len(costs):2d} random "
               f"{min(costs):10.4f}  gap {100 * gap:6.2f} %  (planner {t_pl:.2f} s)")
     return gaps
 

@@ -5,12 +5,15 @@
                                        [--offset 0.25 0.15 0.2 | --grasp X Y Z] [--horizon 5]
                                        [--grasp-std 0.02 0.02 0.02]
                                        [--skip cold,sensitivity,sqp,fatrop,gauss-newton]
+                                       [--acceleration-weight W]
 
 The nominal is the 7-joint servicer's plan of ``bench/bench_planner.py --spatial`` (grasp point
 0.25, 0.15, 0.2 m from the initial tip, t_f = 5 s); the samples perturb theta(t0) by 0.01 rad
 and r_e(t_f) by 2 cm per axis (the same draws).  The paper's arm on a free base, whose optimum is
 not near zero (the 7-joint arm has reactionless motions):
 ``config/paper_table1_free_base.yaml --grasp 2.22 1.0 0 --horizon 4 --grasp-std 0.02 0.02 0``.
+``--acceleration-weight 0`` measures the servicer with J alone (its file sets the secondary
+objective, planner.acceleration_weight, which makes the optimum isolated).
 Per sample:
 
 1. IPOPT warm started from the nominal (the planner's warm start), and the best cold solve over
@@ -173,9 +176,13 @@ def main() -> int:
                     help="standard deviation of the sampled grasp point per axis [m]")
     ap.add_argument("--skip", default="",
                     help="comma-separated: cold, sensitivity, sqp, fatrop, gauss-newton")
+    ap.add_argument("--acceleration-weight", type=float, default=None,
+                    help="planner.acceleration_weight (default: the config's)")
     a = ap.parse_args()
     skip = set(a.skip.split(","))
     s = load_scenario(a.config)
+    if a.acceleration_weight is not None:
+        s = s.with_overrides(**{"planner.acceleration_weight": a.acceleration_weight})
     d = dynamics_from_scenario(s)
     ocp = ocp_from_scenario(s, d)
     if not isinstance(ocp, SpatialCaptureOCP):
@@ -247,7 +254,7 @@ def main() -> int:
             "print_iteration": False, "print_status": False, "error_on_fail": False})
         times, its, ok = [], [], 0
         for th, ref in draws[:4]:
-            p = ocp.parameters(th, ref, t_f, pose0, cost_scale=1.0 / nominal.cost)
+            p = ocp.parameters(th, ref, t_f, pose0, cost_scale=1.0 / nominal.objective)
             ratio = p[ocp.par["cost_scale"]][0] / nominal.cost_scale
             t = time.perf_counter()
             sqp(x0=nominal.w, p=p, lbx=ocp.lbx, ubx=ocp.ubx, lbg=ocp.lbg, ubg=ocp.ubg,
@@ -312,7 +319,7 @@ def main() -> int:
         solver = gauss_newton_solver(ocp)
         times, its, ok, per_it = [], [], 0, []
         for th, ref in draws:
-            p = ocp.parameters(th, ref, t_f, pose0, cost_scale=1.0 / nominal.cost)
+            p = ocp.parameters(th, ref, t_f, pose0, cost_scale=1.0 / nominal.objective)
             t = time.perf_counter()
             solver(x0=nominal.w, p=p, lbx=ocp.lbx, ubx=ocp.ubx, lbg=ocp.lbg, ubg=ocp.ubg)
             dt, st = time.perf_counter() - t, solver.stats()

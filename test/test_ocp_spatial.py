@@ -277,9 +277,9 @@ def reaction_null_space(scenario, d):
 def test_the_servicer_arm_has_a_reaction_null_space_that_moves_the_tip_anywhere(servicer,
                                                                                  nominal):
     """7 joints, 6 momentum rows: a 4-D null space whose tip map has full rank, so the tip reaches
-    nearby points without turning the base and J alone has a continuum of near-zero minima (the
-    N = 8 plan: J 1.2e-3 N^2 m^2 s, 2 mrad; the paper's arm: J ~ 8, 0.1 rad).  The paper's 2-joint arm has a 1-D null
-    space: its tip cannot follow a general planar path reactionlessly, its optimum is isolated."""
+    nearby points without turning the base and J alone has a continuum of near-zero minima (this
+    N = 8 plan: J 1.2e-3 N^2 m^2 s, 2 mrad; the paper's plan: 8.2).  The paper's 2-joint arm has
+    a 1-D null space: its tip cannot follow a general planar path reactionlessly."""
     null, tip_sv = reaction_null_space(*servicer)
     assert null.shape[1] == 4 and tip_sv.size == 3 and tip_sv.min() > 1e-2
     s = load_scenario(PAPER_FREE)

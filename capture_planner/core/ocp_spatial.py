@@ -7,7 +7,8 @@ momentum about the system COM, joint angle / rate / torque boxes from the URDF, 
 dtheta(t0) the measured joint state, r_e(t_f) = the grasp point, and the terminal mode
 ``planner.terminal``: ``rest`` (the paper's: dtheta(t_f) = 0) or ``match`` (tip velocity = grasp
 point velocity at t_f), optionally the tool axis inside ``planner.approach_cone`` of the grasp
-axis.
+axis.  With ``planner.acceleration_weight`` w > 0 the objective is J + w int |ddtheta|^2 (a
+redundant arm's reaction null space, below).
 
 Transcription (the lessons of the planar one, bench/bench_planner.py):
 
@@ -32,32 +33,38 @@ Transcription (the lessons of the planar one, bench/bench_planner.py):
 
 Solving (bench/bench_planner.py --spatial, 7-joint servicer, N = 12):
 
-* Warm starts normalise the objective by the cost of the solution they start from (J / J_ref, an
-  NLP parameter; cold solves: J): a redundant arm moves almost reactionlessly (J ~ 1e-4 N^2 m^2 s
-  against ~0.6 for the smooth guess), far below IPOPT's absolute tolerances.
-* Warm starts reuse the previous primal point only (cold barrier options): with the previous
-  multipliers (bound push 1e-3, mu_init 1e-5) 3 of 8 perturbed problems converged within 80
-  iterations, without them 8 of 8 (228 bound multipliers of the nominal are nonzero, most of
-  them at joint rate limits, and the active set moves with the boundary).
+* **The reaction null space.** An arm with more joints than the 3 of the tip position and the 3
+  of zero base angular velocity can move its tip without turning the base (the 7-joint servicer:
+  a 4-D null space of the momentum map whose tip map has full rank; the paper's 2-joint arm: 1-D,
+  rank 1).  J alone then has a continuum of near-zero minima (J ~ 2e-4 N^2 m^2 s, 0.2 mrad of
+  attitude change), second-order sufficiency fails, and a 0.01 rad / 2 cm change of the boundary
+  moves IPOPT's answer by orders of magnitude in J (42 iterations per warm start, warm optima up
+  to 7 times the cold ones).  ``acceleration_weight`` w > 0 adds w int |ddtheta|^2 (Simpson's
+  rule), which picks the smoothest plan of that continuum and makes the optimum isolated: the
+  servicer's J becomes 3.1e-2 (0.08 N m RMS, 3.2 mrad) with w = 0.1, warm starts converge in ~5
+  iterations to the plan the cold solve finds, and the re-simulated tip misses by micrometres
+  instead of centimetres.  ``cost`` stays J; ``objective`` is what was minimised.
+* Warm starts normalise the objective by the one of the solution they start from (J / J_ref, an
+  NLP parameter; cold solves: J): J of a near-reactionless arm is far below IPOPT's absolute
+  tolerances.
+* Warm starts reuse the previous multipliers when the objective is well posed (w > 0; IPOPT's
+  warm-start point, mu_init 1e-5, Mehrotra's predictor-corrector: 12 of 12 perturbed problems in
+  a median of 5 iterations); with J alone the previous primal point only (with the multipliers
+  3 of 8 converged within 80 iterations: the active set moves with the boundary).
 * Cold solves screen the IK branches by the cost of their quintic guesses (cheap: inverse
   dynamics at the knots) and solve the cheapest ``max_branches``; the planner solves them side
-  by side in its worker processes (``solve_many``: 0.9-1.3 -> 0.6-0.8 s for two branches).
-* Where the time goes: an IPOPT iteration costs ~10 ms of CPU: MUMPS and IPOPT ~8 ms
-  (inertia corrections: the Hessian is indefinite), the Lagrangian Hessian ~1.2 ms, the
-  constraint Jacobian ~0.7 ms.  The path constraints, their Jacobian and Hessian blocks (2 k,
-  30 k and 67 k SX instructions per knot, 96 % of the derivatives) are compiled to C once per
-  arm (``planner.derivatives``; in the SX virtual machine the Hessian and the Jacobian cost 8.6
-  and 4.1 ms); a warm solve takes ~42 iterations.  Measured and not kept: generated C of the
-  whole expanded Hessian (35 MB of source: not compiled in minutes; the per-knot functions are
-  2 MB, 50 s with -O1), a serialised solver (217 MB, loading slower than building), a
-  limited-memory Hessian (warm starts ran 300 iterations without converging, before the
-  normalisation).
-* Why warm starts take ~42 iterations here and 15 on the paper's arm on a free base: the 7-joint
-  arm moves almost reactionlessly, and a perturbed boundary moves the optimum by orders of
-  magnitude in J.  Measured alternatives (``bench/bench_spatial_alternatives.py``): the
-  nominal's parametric sensitivity predicts points far off the constraints, an SQP with OSQP does
-  not converge, fatrop on a stage-wise prototype has a 2-3 ms search direction but needs as many
-  iterations and converges less often.
+  by side in its worker processes (``solve_many``).
+* Where the time goes: an IPOPT iteration costs 7-8 ms: MUMPS and IPOPT 5-6 ms, the Lagrangian
+  Hessian ~0.9 ms, the constraint Jacobian ~0.6 ms.  The path constraints, their Jacobian and
+  Hessian blocks (2 k, 30 k and 67 k SX instructions per knot, 96 % of the derivatives) are
+  compiled to C once per arm (``planner.derivatives``; in the SX virtual machine the Hessian and
+  the Jacobian cost 8.6 and 4.1 ms).  Measured and not kept: generated C of the whole expanded
+  Hessian (35 MB of source: not compiled in minutes; the per-knot functions are 2 MB, 50 s with
+  -O1), a serialised solver (217 MB, loading slower than building), a limited-memory Hessian.
+* Measured alternatives for J alone (``bench/bench_spatial_alternatives.py``): the nominal's
+  parametric sensitivity predicts points far off the constraints, an SQP with OSQP does not
+  converge, fatrop on a stage-wise prototype has a 2-3 ms search direction but needs as many
+  iterations and converges less often: the degeneracy is the problem's, not the solver's.
 """
 
 from __future__ import annotations
@@ -181,7 +188,7 @@ class SpatialCaptureOCP(IpoptOCP):
         self._build_nlp()
         self._solvers: dict[bool, Any] = {}
         self._deriv: dict[str, ca.Function] | None = None
-        self._fast: dict[int, Any] = {}
+        self._fast: dict[str, ca.Function] = {}  # K-mapped functions of the results
         self._inverse_k: ca.Function | None = None
         self.derivatives = DerivativesInfo("sx")  # where IPOPT's derivatives run
 
@@ -561,16 +568,17 @@ class SpatialCaptureOCP(IpoptOCP):
         z = self.knot.split(wv.reshape(K, self.nz).T)
         quat0 = p[self.par["pose0"]][3:7]
         sig = z["sigma"].T
-        quat = quat_multiply(quat0[None, :], np.array([mrp_to_quat(s) for s in sig]))
-        R = [quat_to_rot(qk) for qk in quat]
+        n2 = np.sum(sig**2, axis=1, keepdims=True)  # MRP -> quaternion, all knots at once
+        quat = quat_multiply(quat0[None, :], np.hstack([2 * sig, 1 - n2]) / (1 + n2))
+        R = quat_to_rot(quat)  # (K, 3, 3)
         rc = self._com(p)
-        g = np.asarray(self.dyn.f_com.map(K)(np.vstack([np.zeros((3, K)), quat.T, z["theta"]]))).T
+        if "com" not in self._fast:
+            self._fast.update(com=self.dyn.f_com.map(K), vt=self.f_vt.map(K))
+        g = np.asarray(self._fast["com"](np.vstack([np.zeros((3, K)), quat.T, z["theta"]]))).T
         pos = rc[None, :] - g
-        vt_b = np.asarray(self.f_vt.map(K)(z["theta"], z["w"], z["dtheta"])).T
+        vt_b = np.asarray(self._fast["vt"](z["theta"], z["w"], z["dtheta"])).T
         w_b, dw_b = z["w"].T, z["dw"].T
-        vt = np.array([R[k] @ vt_b[k] for k in range(K)])
-        w = np.array([R[k] @ w_b[k] for k in range(K)])
-        dw = np.array([R[k] @ dw_b[k] for k in range(K)])
+        vt, w, dw = (np.einsum("kij,kj->ki", R, x) for x in (vt_b, w_b, dw_b))
         q = np.column_stack([pos, quat, z["theta"].T])
         v = np.column_stack([vt, w, z["dtheta"].T])
         dv = np.column_stack([np.zeros((K, 3)), dw, z["ddtheta"].T])  # base accel. not computed
