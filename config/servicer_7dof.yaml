@@ -28,7 +28,7 @@
                                 # were made and dropped every 0.5 s)
     planner:
       contact_window: 3.0       # the wrist nears the box in the last 3 s of the approach to the grasp face
-      intervals: 12             # 7 joints, 6-DOF base: per-iteration cost grows with N (bench/bench_planner.py)
+      intervals: 10             # the smooth optimum is resolved: J 3.073e-2 against 3.074e-2 at N = 12; an iteration costs ~N
       tolerance: 1.0e-6
       # The 7 joints have a 4-D reaction null space whose tip map has full rank: the tip reaches
       # any nearby point without turning the base, so J alone has a continuum of near-zero minima
