@@ -620,8 +620,8 @@ class SpatialCaptureOCP(IpoptOCP):
         # cheap screening: the quintic guess towards every branch and its cost J; the
         # ``max_branches`` cheapest are solved from the cheapest up, and a branch whose guess costs
         # more than ``branch_screen_ratio`` times the cheapest is skipped once one has converged
-        # (measured on the servicer: the nearest branch's guess costs 0.6 N^2 m^2 s and its optimum
-        # 2.3e-4, farther branches' guesses 4.8-22 and their optima 6e-3-566)
+        # (measured on the servicer with J alone: the nearest branch's guess costs 0.6 N^2 m^2 s and
+        # its optimum 2.3e-4, farther branches' guesses 4.8-22 and their optima 6e-3-566)
         dth0 = p[self.par["dtheta0"]]
         guesses = [self.initial_guess(th0, br.theta, horizon, dth0) for br in branches]
         costs = np.array([self.guess_cost(x, horizon) for x in guesses])
