@@ -1,14 +1,17 @@
 """Globalisation of the nominal solve (run by hand; prints, no assertions).
 
     PYTHONPATH=. .venv/bin/python bench/bench_globalisation.py [--scenarios 20] [--starts 10]
+                                                          [--sets planar,spatial,servicer,servicer-wide]
 
 On random reachable scenarios (initial joint angles and a grasp point drawn inside the reach,
 horizon 3-5 s) the planner's nominal solve (``solve_branches``: one cold start per IK branch of the
 final position) is compared with the best of ``starts`` cold solves from random final joint
 angles inside the limits.  Planar: the paper's arm (cube base); spatial: the same arm on a free
-6-DOF base (config/paper_table1_free_base.yaml).  Prints per scenario the planner's objective over
-the best one, minus 1 (J itself for these files: no secondary objective), and the share within
-1 %.
+6-DOF base (config/paper_table1_free_base.yaml); servicer: the 7-joint servicer with its file's
+settings (N = 10, the secondary objective on, 2 IK branches, no via-point starts), and
+servicer-wide: the same with 8 branches, all solved, and 2 via-point starts.  Prints per
+scenario the planner's objective over the best one, minus 1 (the paper's files: J itself), and
+the share within 1 %.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -26,9 +30,19 @@ from capture_planner.core.ocp import ocp_from_scenario
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def run(config: Path, scenarios: int, starts: int, seed: int) -> list[float]:
-    s = load_scenario(config).with_overrides(**{"planner.intervals": 20,
-                                                "planner.tolerance": 1e-8})
+# name: (scenario file, overrides); the paper's arms on a fine mesh, the servicer as it flies
+SETS = {"planar": ("paper_cube_base.yaml", {"planner.intervals": 20, "planner.tolerance": 1e-8}),
+        "spatial": ("paper_table1_free_base.yaml", {"planner.intervals": 20,
+                                                    "planner.tolerance": 1e-8}),
+        "servicer": ("servicer_7dof.yaml", {}),
+        "servicer-wide": ("servicer_7dof.yaml", {"planner.max_branches": 8,
+                                                 "planner.via_starts": 2,
+                                                 "planner.branch_screen_ratio": 1e6})}
+
+
+def run(config: Path, overrides: dict[str, Any], scenarios: int, starts: int,
+        seed: int) -> list[float]:
+    s = load_scenario(config).with_overrides(**overrides)
     d = dynamics_from_scenario(s)
     ocp = ocp_from_scenario(s, d)
     planar = d.model.planar
@@ -59,8 +73,8 @@ def run(config: Path, scenarios: int, starts: int, seed: int) -> list[float]:
         ref = min(min(costs), best.objective)
         gap = best.objective / ref - 1
         gaps.append(gap)
-        print(f"   {len(gaps):2d}: objective planner {best.objective:10.4f}  best of {len(costs):2d} random "
-              f"{min(costs):10.4f}  gap {100 * gap:6.2f} %  (planner {t_pl:.2f} s)")
+        print(f"   {len(gaps):2d}: objective planner {best.objective:10.4g}  best of {len(costs):2d} "
+              f"random {min(costs):10.4g}  gap {100 * gap:6.2f} %  (planner {t_pl:.2f} s)")
     return gaps
 
 
@@ -69,11 +83,13 @@ def main() -> int:
     ap.add_argument("--scenarios", type=int, default=20)
     ap.add_argument("--starts", type=int, default=10)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--sets", default=",".join(SETS), help=f"comma-separated of {list(SETS)}")
     a = ap.parse_args()
-    for name, cfg in (("planar", ROOT / "config" / "paper_cube_base.yaml"),
-                      ("spatial", ROOT / "config" / "paper_table1_free_base.yaml")):
+    for name in a.sets.split(","):
+        file, overrides = SETS[name]
+        cfg = ROOT / "config" / file
         print(f"{name} ({cfg.name}):")
-        gaps = np.array(run(cfg, a.scenarios, a.starts, a.seed))
+        gaps = np.array(run(cfg, overrides, a.scenarios, a.starts, a.seed))
         within = int(np.sum(gaps <= 0.01))
         print(f"   {name}: {within} of {len(gaps)} scenarios within 1 % of the best random start "
               f"(worst gap {100 * gaps.max():.2f} %, median {100 * np.median(gaps):.3f} %)")
