@@ -451,3 +451,45 @@ def test_a_transition_the_state_cannot_take_is_refused_and_the_node_answers_on(
     assert lc.state() == UNCONFIGURED
     assert lc.change(Transition.TRANSITION_CONFIGURE)
     assert lc.state() == INACTIVE
+
+
+def test_the_node_s_own_shutdown_waits_for_a_transition_in_flight(ros_context, ros_executor,
+                                                                  client) -> None:
+    """``finish`` (the suite's shutdown, from the main thread) while the executor serves a
+    configure request: the shutdown waits for it and then releases what it built (before, it found
+    the node in ``configuring``, did nothing, and left it configured)."""
+    from capture_planner.nodes.common import ManagedNode
+
+    events: list[str] = []
+    entered, go_on = threading.Event(), threading.Event()
+
+    class SlowToConfigure(ManagedNode):
+        def __init__(self, **kwargs: Any) -> None:
+            super().__init__("slow_to_configure", "test node", **kwargs)
+
+        def configure_node(self) -> bool:
+            events.append("configure starts")
+            entered.set()
+            go_on.wait(10.0)
+            events.append("configure ends")
+            return True
+
+        def release_node(self) -> None:
+            events.append("released")
+
+    node = SlowToConfigure(context=ros_context, cli_args=_args())
+    ros_executor.add_node(node)
+    lc = LifecycleClient(client, "slow_to_configure")
+    answer = lc.change_client.call_async(
+        ChangeState.Request(transition=Transition(id=Transition.TRANSITION_CONFIGURE)))
+    assert entered.wait(20.0)
+    finisher = threading.Thread(target=node.finish)
+    finisher.start()
+    time.sleep(0.3)  # the shutdown has been asked for while configure is still running
+    events.append("configure let go")
+    go_on.set()
+    finisher.join(20.0)
+    assert not finisher.is_alive()
+    assert events == ["configure starts", "configure let go", "configure ends", "released"]
+    assert node.lifecycle_state == "finalized"
+    assert wait_for(answer.done, 10.0) and answer.result().success

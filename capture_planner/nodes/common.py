@@ -220,26 +220,33 @@ def _exits_on_config_error(node: Node) -> bool:
 _ENTITY_KINDS = ("subscriptions", "publishers", "timers", "clients", "services")
 
 
-def refuse_invalid_transitions(node: LifecycleNode) -> None:
+def refuse_invalid_transitions(node: LifecycleNode) -> threading.RLock:
     """Make ``node``'s ``change_state`` service answer success = False for a transition its
     current state does not have (e.g. activate while unconfigured, or a request that meets the
-    node's own shutdown).  rclpy's service lets the state machine's ``RCLError`` escape into the
-    executor, which stops spinning the node: it answers nothing after that.  Wrapped here because
-    rclpy offers no hook: the service's callback is replaced in place."""
+    node's own shutdown), and serialise the requests with the node's own transitions: the
+    returned lock is held while a request is served, and the node holds it for the transitions
+    it triggers itself (its shutdown from the main thread waits for a configure in flight instead
+    of finding the node in ``configuring`` and releasing nothing).  rclpy's service lets the state
+    machine's ``RCLError`` escape into the executor, which stops spinning the node: it answers
+    nothing after that.  Wrapped here because rclpy offers no hook: the service's callback is
+    replaced in place."""
     service = node._service_change_state
     handle = service.callback
+    lock = threading.RLock()
 
     def change_state(request: Any, response: Any) -> Any:
-        try:
-            return handle(request, response)
-        except RCLError as exc:
-            node.get_logger().warning(
-                f"lifecycle transition {request.transition.id} refused in state "
-                f"{node._state_machine.current_state[1]}: {exc}")
-            response.success = False
-            return response
+        with lock:
+            try:
+                return handle(request, response)
+            except RCLError as exc:
+                node.get_logger().warning(
+                    f"lifecycle transition {request.transition.id} refused in state "
+                    f"{node._state_machine.current_state[1]}: {exc}")
+                response.success = False
+                return response
 
     service.callback = change_state
+    return lock
 
 
 class ManagedNode(LifecycleNode):
@@ -260,7 +267,7 @@ class ManagedNode(LifecycleNode):
 
     def __init__(self, node_name: str, task: str, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
-        refuse_invalid_transitions(self)
+        self._transition_lock = refuse_invalid_transitions(self)
         self.diag = DiagnosticsPublisher(self, task)
         self.config_error: str | None = None
         self.active = False
@@ -307,8 +314,9 @@ class ManagedNode(LifecycleNode):
         if not self.autostart:
             return
         try:
-            if self.trigger_configure() == TransitionCallbackReturn.SUCCESS:
-                self.trigger_activate()
+            with self._transition_lock:
+                if self.trigger_configure() == TransitionCallbackReturn.SUCCESS:
+                    self.trigger_activate()
         except RCLError:
             if self.context.ok():
                 raise
@@ -375,16 +383,18 @@ class ManagedNode(LifecycleNode):
 
     def finish(self) -> None:
         """Shut down: the shutdown transition, or (the context already shut down by Ctrl-C: the
-        state machine cannot announce a transition any more) the same release without it."""
-        if self.lifecycle_state not in ("unconfigured", "inactive", "active"):
-            return
-        if self.context.ok():
-            try:
-                self.trigger_shutdown()
+        state machine cannot announce a transition any more) the same release without it.  A
+        transition the executor is serving (a ``change_state`` request) ends first."""
+        with self._transition_lock:
+            if self.lifecycle_state not in ("unconfigured", "inactive", "active"):
                 return
-            except Exception:
-                pass
-        self._stop_and_release()
+            if self.context.ok():
+                try:
+                    self.trigger_shutdown()
+                    return
+                except Exception:
+                    pass
+            self._stop_and_release()
 
     def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
         """A transition raised: release, back to unconfigured."""
