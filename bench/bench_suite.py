@@ -7,7 +7,8 @@
     sigma-point plan of config/paper_table1.yaml): one process with a ``capture_time`` and a
     ``planner`` node on a MultiThreadedExecutor; the bench publishes /clock and a converged
     /target/state (the truth state propagated to the stamp, twist in the target frame, small
-    covariances) and times until /planner/trajectory arrives.  Then every estimate is shifted by
+    covariances) and times until /planner/trajectory arrives, the clock running at real time
+    meanwhile (up to the next estimate's stamp).  Then every estimate is shifted by
     2 cm alternately (each one moves the grasp point beyond ``planner.replan_tolerance``, so it
     triggers a new prediction and a replan).  Goal: planning bound 0.5 s (the planner's
     best-estimator goal) + 50 ms = 0.55 s.  The estimate -> /capture/prediction share is printed
@@ -196,6 +197,18 @@ def bench_latency(config: Path, domain: int, repeats: int, verbose: bool = False
                     return
             raise RuntimeError(f"clock {t} s not received")
 
+        def wait_running(done: Any, t_from: float, t_to: float, timeout_s: float) -> bool:
+            """Wait for ``done`` while /clock runs at real time from ``t_from``, held at ``t_to``
+            (before the next estimate's stamp): a replan during the approach is started by the
+            supervisor's tick, a timer on the sim clock, which a frozen clock never fires."""
+            t_wall = time.perf_counter()
+            while time.perf_counter() - t_wall < timeout_s:
+                if done():
+                    return True
+                pubs[CLOCK].publish(clock_to_msg(min(t_to, t_from + time.perf_counter() - t_wall)))
+                time.sleep(0.05)
+            return bool(done())
+
         stamp = 10.0
         set_clock(stamp)
         n = len(theta0)
@@ -248,7 +261,8 @@ def bench_latency(config: Path, domain: int, repeats: int, verbose: bool = False
                                   len(arrivals[CAPTURE_PREDICTION]))
             t_send = time.perf_counter()
             pubs[TARGET_STATE].publish(msg)
-            if not wait_for(lambda n=n_traj: len(arrivals[PLANNER_TRAJECTORY]) > n, 15.0):
+            if not wait_running(lambda n=n_traj: len(arrivals[PLANNER_TRAJECTORY]) > n, stamp,
+                                stamp + max(period, 0.1), 15.0):
                 missed += 1
                 print(f"   estimate {i} (stamp {stamp:.2f}): no trajectory within 15 s "
                       f"(capture_time: {capture.last_message!r})")
