@@ -2,9 +2,12 @@
 without ROS.
 
     capture-plan --config FILE [--samples N] [--sampler mh|mc|qmc|sigma] [--seed S]
-                 [--output plan.json] [--workers W] [--intervals N]
+                 [--output plan.json] [--workers W] [--intervals N] [--start T]
 
 ``--samples 0``: nominal OCP only; ``--sampler sigma`` picks its own number of points (2d+1).
+``--start T``: plan T s after the target state of the file (the state at t0, the end of the
+closed loop's observation), the arm at its initial state; the plan file's times are from the
+plan start.
 Prints a summary; writes the plan file (docs/plan_format.md).  Exit code 0 on success, 1 when no
 plan could be made (reason printed), 2 on a bad command line or configuration.
 """
@@ -32,6 +35,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--output", default=None, help="plan JSON file to write")
     p.add_argument("--workers", type=int, default=None, help="worker processes (planner.workers)")
     p.add_argument("--intervals", type=int, default=None, help="collocation intervals")
+    p.add_argument("--start", type=float, default=0.0,
+                   help="plan start [s after the file's target state] (default 0)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
@@ -55,6 +60,8 @@ def main(argv: list[str] | None = None) -> int:
         for name, val in (("samples", args.samples), ("seed", args.seed), ("workers", args.workers)):
             if val is not None and (val < 0 or name == "workers" and val < 1):
                 raise ConfigError(f"--{name}: invalid value {val}")
+        if not (np.isfinite(args.start) and args.start >= 0):
+            raise ConfigError(f"--start: invalid value {args.start} (a time >= 0 s)")
         from .core.dynamics import dynamics_from_scenario
 
         dyn = dynamics_from_scenario(scenario)
@@ -67,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     from .core.plan import CaptureInfo
     from .core.planning import check_plan_clearance, spatial_solve_kw
     from .core.sampling import build_plan
-    from .core.target import TargetProperties, TargetState, propagate
+    from .core.target import TargetProperties, TargetState, predict, propagate
 
     samples = scenario["planner.samples"] if args.samples is None else args.samples
     sampler = scenario["planner.sampler"] if args.sampler is None else args.sampler
@@ -85,8 +92,9 @@ def main(argv: list[str] | None = None) -> int:
     com = np.asarray(dyn.f_com(q0)).ravel()
     t0 = time.perf_counter()
     try:
-        state = TargetState.from_scenario(scenario)
         props = TargetProperties.from_scenario(scenario)
+        state = TargetState.from_scenario(scenario)
+        state = predict(state, props, args.start) if args.start > 0 else state  # at the start
         csettings = CaptureSettings.from_scenario(scenario)
     except ValueError as exc:
         print(f"capture-plan: error: target: {exc}", file=sys.stderr)
@@ -95,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     pred = find_capture_time(state, props, csettings, com, t_now=0.0,
                              reachable=reachable_predicate(dyn, q0, 0.0))
     t_capture = time.perf_counter() - t0
-    print(f"capture time: {pred.status}: t_f = {pred.t_f:.4f} s, grasp point "
+    print(f"capture time: {pred.status}: t_f = {pred.t_f:.4f} s from the start, grasp point "
           f"{np.round(pred.grasp_position[:2], 4).tolist()} m, cos beta = {pred.cos_beta:.5f} "
           f"({t_capture:.2f} s)")
     if not pred.ok:
@@ -122,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
                           solve_kw=spatial_solve_kw(scenario, dyn, pred.grasp_velocity,
                                                     pred.target_orientation))
         if plan.ok and not dyn.model.planar:
-            path = propagate(state, props, plan.t)  # plan and target clocks: t0 = 0
+            path = propagate(state, props, plan.t)  # plan and target clocks: the plan start
             rows = np.column_stack([plan.t, path.position, path.orientation])
             plan = check_plan_clearance(scenario, ocp, plan, rows, setup_time)
     except KeyboardInterrupt:

@@ -42,3 +42,34 @@ def test_bad_config_is_a_clear_error(tmp_path, capsys):
     assert "planner.intervalz" in err and "unknown key" in err
     assert main(["--config", str(tmp_path / "missing.yaml")]) == 2
     assert "not found" in capsys.readouterr().err
+
+
+def test_a_later_start_plans_the_servicer_capture(tmp_path, capsys):
+    """The servicer's target is out of reach in the window after its file state (exit 1, no plan);
+    6 s later it comes into reach: the plan ends at the grasp point of the target propagated by
+    start + t_f (times in the plan file are from the plan start)."""
+    from capture_planner.core.config import load_scenario
+    from capture_planner.core.rotations import quat_to_rot
+    from capture_planner.core.target import TargetProperties, TargetState, predict
+
+    config = ROOT / "config" / "servicer_7dof.yaml"
+    assert main(["--config", str(config), "--samples", "0", "--quiet"]) == 1
+    out = tmp_path / "plan.json"
+    rc = main(["--config", str(config), "--samples", "0", "--start", "6", "--output", str(out),
+               "--quiet"])
+    assert rc == 0, capsys.readouterr().err
+    doc = json.loads(out.read_text())
+    t_f = doc["capture"]["t_f"]
+    assert abs(t_f - doc["t"][-1]) < 1e-9 and 4.0 <= t_f <= 10.0
+    s = load_scenario(config)
+    props = TargetProperties.from_scenario(s)
+    at_tf = predict(TargetState.from_scenario(s), props, 6.0 + t_f)
+    grasp = at_tf.position + quat_to_rot(at_tf.orientation) @ np.asarray(props.grasp_point)
+    assert np.allclose(doc["capture"]["grasp_position"], grasp, atol=1e-6)
+    assert np.allclose(doc["end_effector"][-1], grasp, atol=1e-4)
+
+
+def test_a_bad_start_is_a_clear_error(tmp_path):
+    config = str(ROOT / "config" / "paper_cube_base.yaml")
+    for bad in ("-1", "nan", "inf"):
+        assert main(["--config", config, "--samples", "0", "--start", bad]) == 2
