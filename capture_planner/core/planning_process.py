@@ -285,7 +285,10 @@ class PlannerProcess:
             proc.kill()
             proc.join(timeout=5.0)
         if conn is not None:
-            conn.close()
+            try:
+                conn.close()
+            except OSError:  # closed meanwhile by a start giving up on the same process (_kill)
+                pass
         self._proc = self._conn = None
 
 
