@@ -96,10 +96,14 @@ def mrp_kinematics(s: ca.SX) -> ca.SX:
 
 
 def mrp_to_quat(s: Any) -> Any:
-    """Unit quaternion [qx, qy, qz, qw] of the MRP s (CasADi or numbers)."""
-    n2 = ca.dot(s, s) if isinstance(s, (ca.SX, ca.MX)) else float(np.dot(s, s))
-    return ca.vertcat(2 * s / (1 + n2), (1 - n2) / (1 + n2)) if isinstance(s, (ca.SX, ca.MX)) \
-        else np.r_[2 * np.asarray(s) / (1 + n2), (1 - n2) / (1 + n2)]
+    """Unit quaternion [qx, qy, qz, qw] of the MRP s (a CasADi column, or numbers: rows (..., 3)
+    -> (..., 4))."""
+    if isinstance(s, (ca.SX, ca.MX)):
+        n2 = ca.dot(s, s)
+        return ca.vertcat(2 * s / (1 + n2), (1 - n2) / (1 + n2))
+    s = np.asarray(s, float)
+    n2 = np.sum(s**2, axis=-1, keepdims=True)
+    return np.concatenate([2 * s, 1 - n2], axis=-1) / (1 + n2)
 
 
 def quat_mul(p: Any, q: Any) -> Any:
@@ -546,8 +550,9 @@ class SpatialCaptureOCP(IpoptOCP):
         else:
             x0 = guess if isinstance(guess, np.ndarray) else self.initial_guess(
                 theta0, theta_f_guess, horizon, p[self.par["dtheta0"]])
-        # warm from a solution: J normalised by its cost; cold: J itself (normalising by the
-        # guess's cost, ~0.6 on the servicer, changed nothing but one branch's local optimum)
+        # warm from a solution: the objective normalised by its value there; cold: unscaled
+        # (normalising by the guess's cost, ~0.6 on the servicer, changed nothing but one branch's
+        # local optimum)
         scale = 1.0 / max(guess.objective, self.spatial.cost_floor) \
             if warm and guess.ok and math.isfinite(guess.objective) else 1.0
         p[self.par["cost_scale"]] = scale
@@ -568,8 +573,7 @@ class SpatialCaptureOCP(IpoptOCP):
         z = self.knot.split(wv.reshape(K, self.nz).T)
         quat0 = p[self.par["pose0"]][3:7]
         sig = z["sigma"].T
-        n2 = np.sum(sig**2, axis=1, keepdims=True)  # MRP -> quaternion, all knots at once
-        quat = quat_multiply(quat0[None, :], np.hstack([2 * sig, 1 - n2]) / (1 + n2))
+        quat = quat_multiply(quat0[None, :], mrp_to_quat(sig))  # all knots at once
         R = quat_to_rot(quat)  # (K, 3, 3)
         rc = self._com(p)
         if "com" not in self._fast:
