@@ -493,3 +493,41 @@ def test_the_node_s_own_shutdown_waits_for_a_transition_in_flight(ros_context, r
     assert events == ["configure starts", "configure let go", "configure ends", "released"]
     assert node.lifecycle_state == "finalized"
     assert wait_for(answer.done, 10.0) and answer.result().success
+
+
+def test_the_node_s_own_shutdown_asks_a_configure_in_flight_to_stop(ros_context, ros_executor,
+                                                                     client) -> None:
+    """``finish`` while a configure that would not end by itself is in flight: the node's
+    ``abort_configure`` is called (the planner stops its planning process's start there), the
+    configure ends, and the shutdown releases what it built."""
+    from capture_planner.nodes.common import ManagedNode
+
+    events: list[str] = []
+    entered, go_on = threading.Event(), threading.Event()
+
+    class BuildsUntilStopped(ManagedNode):
+        def __init__(self, **kwargs: Any) -> None:
+            super().__init__("builds_until_stopped", "test node", **kwargs)
+
+        def configure_node(self) -> bool:
+            entered.set()
+            go_on.wait(60.0)
+            events.append("configure ends")
+            return True
+
+        def abort_configure(self) -> None:
+            events.append("asked to stop")
+            go_on.set()
+
+        def release_node(self) -> None:
+            events.append("released")
+
+    node = BuildsUntilStopped(context=ros_context, cli_args=_args())
+    ros_executor.add_node(node)
+    lc = LifecycleClient(client, "builds_until_stopped")
+    lc.change_client.call_async(
+        ChangeState.Request(transition=Transition(id=Transition.TRANSITION_CONFIGURE)))
+    assert entered.wait(20.0)
+    node.finish()
+    assert events == ["asked to stop", "configure ends", "released"]
+    assert node.lifecycle_state == "finalized"

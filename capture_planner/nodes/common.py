@@ -265,6 +265,8 @@ class ManagedNode(LifecycleNode):
     ``self.diag`` (the node's ``/diagnostics`` status) exists from construction.  Subscription
     callbacks wrapped in :meth:`when_active` drop their messages unless the node is active."""
 
+    FINISH_WAIT_S = 30.0  # [s] wall: the longest finish() waits for a transition in flight
+
     def __init__(self, node_name: str, task: str, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
         self._transition_lock = refuse_invalid_transitions(self)
@@ -290,6 +292,10 @@ class ManagedNode(LifecycleNode):
 
     def release_node(self) -> None:
         pass
+
+    def abort_configure(self) -> None:
+        """Called from another thread by :meth:`finish` while a configure is in flight: make it
+        return soon (optional; e.g. stop a build in progress)."""
 
     # -- helpers -------------------------------------------------------------------------------------
     def when_active(self, callback: Callable[[Any], None]) -> Callable[[Any], None]:
@@ -384,8 +390,16 @@ class ManagedNode(LifecycleNode):
     def finish(self) -> None:
         """Shut down: the shutdown transition, or (the context already shut down by Ctrl-C: the
         state machine cannot announce a transition any more) the same release without it.  A
-        transition the executor is serving (a ``change_state`` request) ends first."""
-        with self._transition_lock:
+        transition the executor is serving (a ``change_state`` request) ends first: a configure
+        is asked to stop (:meth:`abort_configure`) and waited for, up to ``FINISH_WAIT_S``."""
+        lock = self._transition_lock
+        if not lock.acquire(blocking=False):
+            self.abort_configure()
+            if not lock.acquire(timeout=self.FINISH_WAIT_S):
+                self.get_logger().warning(
+                    f"shutdown: the transition in flight did not end within {self.FINISH_WAIT_S} s")
+                return
+        try:
             if self.lifecycle_state not in ("unconfigured", "inactive", "active"):
                 return
             if self.context.ok():
@@ -395,6 +409,8 @@ class ManagedNode(LifecycleNode):
                 except Exception:
                     pass
             self._stop_and_release()
+        finally:
+            lock.release()
 
     def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
         """A transition raised: release, back to unconfigured."""

@@ -144,6 +144,13 @@ class Planner(ManagedNode):
         self.close()
         self.planner = self._starting = self.supervisor = None
 
+    def abort_configure(self) -> None:
+        """The node's shutdown during configure: stop the planning process's start (configure
+        then fails at once instead of finishing the build)."""
+        starting = self._starting
+        if starting is not None:
+            starting.close()
+
     def _build(self) -> None:
         assert self.scenario is not None
         t = time.perf_counter()
