@@ -453,46 +453,62 @@ def test_a_transition_the_state_cannot_take_is_refused_and_the_node_answers_on(
     assert lc.state() == INACTIVE
 
 
+class _ConfigureInFlight:
+    """A managed node whose configure runs until ``go_on`` is set (``abortable``: its
+    ``abort_configure`` sets it), with a configure request in flight; ``events`` records what
+    happens, in order."""
+
+    def __init__(self, ros_context: Any, ros_executor: Any, client: Node, name: str,
+                 abortable: bool) -> None:
+        from capture_planner.nodes.common import ManagedNode
+
+        self.events: list[str] = []
+        self.go_on = threading.Event()
+        entered, events, go_on = threading.Event(), self.events, self.go_on
+
+        class InFlight(ManagedNode):
+            def __init__(self, **kwargs: Any) -> None:
+                super().__init__(name, "test node", **kwargs)
+
+            def configure_node(self) -> bool:
+                events.append("configure starts")
+                entered.set()
+                go_on.wait(60.0)
+                events.append("configure ends")
+                return True
+
+            def abort_configure(self) -> None:
+                if abortable:
+                    events.append("asked to stop")
+                    go_on.set()
+
+            def release_node(self) -> None:
+                events.append("released")
+
+        self.node = InFlight(context=ros_context, cli_args=_args())
+        ros_executor.add_node(self.node)
+        lc = LifecycleClient(client, name)
+        self.answer = lc.change_client.call_async(
+            ChangeState.Request(transition=Transition(id=Transition.TRANSITION_CONFIGURE)))
+        assert entered.wait(20.0)
+
+
 def test_the_node_s_own_shutdown_waits_for_a_transition_in_flight(ros_context, ros_executor,
                                                                   client) -> None:
     """``finish`` (the suite's shutdown, from the main thread) while the executor serves a
     configure request: the shutdown waits for it and then releases what it built (before, it found
     the node in ``configuring``, did nothing, and left it configured)."""
-    from capture_planner.nodes.common import ManagedNode
-
-    events: list[str] = []
-    entered, go_on = threading.Event(), threading.Event()
-
-    class SlowToConfigure(ManagedNode):
-        def __init__(self, **kwargs: Any) -> None:
-            super().__init__("slow_to_configure", "test node", **kwargs)
-
-        def configure_node(self) -> bool:
-            events.append("configure starts")
-            entered.set()
-            go_on.wait(10.0)
-            events.append("configure ends")
-            return True
-
-        def release_node(self) -> None:
-            events.append("released")
-
-    node = SlowToConfigure(context=ros_context, cli_args=_args())
-    ros_executor.add_node(node)
-    lc = LifecycleClient(client, "slow_to_configure")
-    answer = lc.change_client.call_async(
-        ChangeState.Request(transition=Transition(id=Transition.TRANSITION_CONFIGURE)))
-    assert entered.wait(20.0)
-    finisher = threading.Thread(target=node.finish)
+    run = _ConfigureInFlight(ros_context, ros_executor, client, "slow_to_configure", False)
+    finisher = threading.Thread(target=run.node.finish)
     finisher.start()
     time.sleep(0.3)  # the shutdown has been asked for while configure is still running
-    events.append("configure let go")
-    go_on.set()
+    run.events.append("configure let go")
+    run.go_on.set()
     finisher.join(20.0)
     assert not finisher.is_alive()
-    assert events == ["configure starts", "configure let go", "configure ends", "released"]
-    assert node.lifecycle_state == "finalized"
-    assert wait_for(answer.done, 10.0) and answer.result().success
+    assert run.events == ["configure starts", "configure let go", "configure ends", "released"]
+    assert run.node.lifecycle_state == "finalized"
+    assert wait_for(run.answer.done, 10.0) and run.answer.result().success
 
 
 def test_the_node_s_own_shutdown_asks_a_configure_in_flight_to_stop(ros_context, ros_executor,
@@ -500,34 +516,7 @@ def test_the_node_s_own_shutdown_asks_a_configure_in_flight_to_stop(ros_context,
     """``finish`` while a configure that would not end by itself is in flight: the node's
     ``abort_configure`` is called (the planner stops its planning process's start there), the
     configure ends, and the shutdown releases what it built."""
-    from capture_planner.nodes.common import ManagedNode
-
-    events: list[str] = []
-    entered, go_on = threading.Event(), threading.Event()
-
-    class BuildsUntilStopped(ManagedNode):
-        def __init__(self, **kwargs: Any) -> None:
-            super().__init__("builds_until_stopped", "test node", **kwargs)
-
-        def configure_node(self) -> bool:
-            entered.set()
-            go_on.wait(60.0)
-            events.append("configure ends")
-            return True
-
-        def abort_configure(self) -> None:
-            events.append("asked to stop")
-            go_on.set()
-
-        def release_node(self) -> None:
-            events.append("released")
-
-    node = BuildsUntilStopped(context=ros_context, cli_args=_args())
-    ros_executor.add_node(node)
-    lc = LifecycleClient(client, "builds_until_stopped")
-    lc.change_client.call_async(
-        ChangeState.Request(transition=Transition(id=Transition.TRANSITION_CONFIGURE)))
-    assert entered.wait(20.0)
-    node.finish()
-    assert events == ["asked to stop", "configure ends", "released"]
-    assert node.lifecycle_state == "finalized"
+    run = _ConfigureInFlight(ros_context, ros_executor, client, "builds_until_stopped", True)
+    run.node.finish()
+    assert run.events == ["configure starts", "asked to stop", "configure ends", "released"]
+    assert run.node.lifecycle_state == "finalized"
